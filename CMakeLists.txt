@@ -1,0 +1,82 @@
+cmake_minimum_required(VERSION 3.16)
+
+# Top-level detection: tests, benchmarks, examples, the CLI and install rules default to
+# on only when bfa is the project being built, not when a parent pulls it in.
+if(NOT DEFINED PROJECT_NAME)
+  set(BFA_IS_TOP_LEVEL ON)
+else()
+  set(BFA_IS_TOP_LEVEL OFF)
+endif()
+
+project(bfa VERSION 0.1.0 LANGUAGES CXX
+        DESCRIPTION "BFA++ hierarchical visual token pruning for multi-view VLA policies")
+
+option(BFA_BUILD_TESTS "Build the test suite" ${BFA_IS_TOP_LEVEL})
+option(BFA_BUILD_BENCH "Build the benchmarks (Google Benchmark)" OFF)
+option(BFA_BUILD_EXAMPLES "Build the examples" ${BFA_IS_TOP_LEVEL})
+option(BFA_BUILD_CLI "Build the bfa command-line tool" ${BFA_IS_TOP_LEVEL})
+option(BFA_INSTALL "Generate install rules" ${BFA_IS_TOP_LEVEL})
+option(BFA_NATIVE "Compile bfa's own benchmark and CLI targets with -O3 -march=native" OFF)
+option(BFA_WITH_BLAS "Run the head GEMMs through a CBLAS (OpenBLAS) instead of Eigen" OFF)
+option(BFA_BUILD_FUZZ "Build the libFuzzer harnesses (needs clang)" OFF)
+
+if(NOT CMAKE_CXX_STANDARD)
+  set(CMAKE_CXX_STANDARD 17)
+endif()
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+
+list(APPEND CMAKE_MODULE_PATH "${PROJECT_SOURCE_DIR}/cmake")
+include(BfaDependencies)
+
+add_library(bfa
+  src/version.cpp
+)
+add_library(bfa::bfa ALIAS bfa)
+target_compile_features(bfa PUBLIC cxx_std_17)
+target_include_directories(bfa PUBLIC
+  $<BUILD_INTERFACE:${PROJECT_SOURCE_DIR}/include>
+  $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
+target_link_libraries(bfa
+  PUBLIC Eigen3::Eigen Threads::Threads
+  PRIVATE nlohmann_json::nlohmann_json PNG::PNG)
+set_target_properties(bfa PROPERTIES
+  VERSION ${PROJECT_VERSION}
+  SOVERSION ${PROJECT_VERSION_MAJOR}
+  POSITION_INDEPENDENT_CODE ON
+  EXPORT_NAME bfa)
+if(BFA_WITH_BLAS)
+  target_compile_definitions(bfa PUBLIC BFA_WITH_BLAS=1)
+  target_link_libraries(bfa PUBLIC BLAS::BLAS)
+endif()
+
+# Flags for bfa's own executables (tests, CLI, benchmarks): warnings, and optionally
+# native code generation. Never applied to the library users link.
+add_library(bfa_project_options INTERFACE)
+target_compile_options(bfa_project_options INTERFACE
+  $<$<CXX_COMPILER_ID:GNU,Clang>:-Wall -Wextra -Wpedantic>)
+if(BFA_NATIVE)
+  target_compile_options(bfa_project_options INTERFACE -O3 -march=native)
+endif()
+
+if(BFA_BUILD_CLI)
+  add_subdirectory(src/cli)
+endif()
+if(BFA_BUILD_EXAMPLES)
+  add_subdirectory(examples)
+endif()
+if(BFA_IS_TOP_LEVEL)
+  include(CTest)
+endif()
+if(BFA_BUILD_TESTS AND BUILD_TESTING)
+  add_subdirectory(tests)
+endif()
+if(BFA_BUILD_BENCH)
+  add_subdirectory(bench)
+endif()
+if(BFA_BUILD_FUZZ)
+  add_subdirectory(tests/fuzz)
+endif()
+if(BFA_INSTALL)
+  include(BfaInstall)
+endif()

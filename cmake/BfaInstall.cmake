@@ -1,0 +1,24 @@
+# install(EXPORT) + a build-tree export, so both find_package(bfa CONFIG) after install and
+# use from a build tree work.
+include(CMakePackageConfigHelpers)
+
+install(TARGETS bfa EXPORT bfaTargets
+  ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR}
+  LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR}
+  RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR}
+  INCLUDES DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
+install(DIRECTORY include/bfa DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
+if(TARGET bfa_cli)
+  install(TARGETS bfa_cli RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
+endif()
+
+set(BFA_CONFIG_DIR ${CMAKE_INSTALL_LIBDIR}/cmake/bfa)
+configure_package_config_file(cmake/bfaConfig.cmake.in
+  ${PROJECT_BINARY_DIR}/bfaConfig.cmake
+  INSTALL_DESTINATION ${BFA_CONFIG_DIR})
+write_basic_package_version_file(${PROJECT_BINARY_DIR}/bfaConfigVersion.cmake
+  VERSION ${PROJECT_VERSION} COMPATIBILITY SameMinorVersion)
+install(EXPORT bfaTargets NAMESPACE bfa:: DESTINATION ${BFA_CONFIG_DIR})
+install(FILES ${PROJECT_BINARY_DIR}/bfaConfig.cmake ${PROJECT_BINARY_DIR}/bfaConfigVersion.cmake
+  DESTINATION ${BFA_CONFIG_DIR})
+export(EXPORT bfaTargets NAMESPACE bfa:: FILE ${PROJECT_BINARY_DIR}/bfaTargets.cmake)

@@ -1,0 +1,8 @@
+#pragma once
+/// @file version.hpp
+/// Library version, kept in step with CMake's project(VERSION).
+
+#define BFA_VERSION_MAJOR 0
+#define BFA_VERSION_MINOR 1
+#define BFA_VERSION_PATCH 0
+#define BFA_VERSION_STRING "0.1.0"
