@@ -1,0 +1,273 @@
+#pragma once
+/// @file mlp.hpp
+/// `Mlp<Scalar>`: the affine chain both importance heads are made of (SPEC §2).
+///
+/// L >= 1 layers y = W x + b with W stored [out, in] as torch.nn.Linear stores it, one
+/// activation between consecutive layers and none after the last. The forward pass runs
+/// over all token rows at once, one GEMM per layer, into caller memory, with every
+/// intermediate buffer in a `Workspace` sized once.
+
+#include <Eigen/Core>
+#include <cmath>
+#include <cstdint>
+#include <random>
+#include <string>
+#include <string_view>
+#include <unsupported/Eigen/SpecialFunctions>
+#include <vector>
+
+#include "bfa/detail/gemm.hpp"
+#include "bfa/error.hpp"
+#include "bfa/tensor.hpp"
+
+namespace bfa {
+
+/// The activation between consecutive layers.
+enum class Activation {
+  relu,       ///< max(x, 0)
+  gelu,       ///< x·Φ(x), the exact erf form (torch.nn.GELU())
+  gelu_tanh,  ///< tanh approximation (torch.nn.GELU(approximate="tanh"))
+  silu,       ///< x·σ(x)
+};
+
+inline const char* to_string(Activation a) noexcept {
+  switch (a) {
+    case Activation::relu:
+      return "relu";
+    case Activation::gelu:
+      return "gelu";
+    case Activation::gelu_tanh:
+      return "gelu_tanh";
+    case Activation::silu:
+      return "silu";
+  }
+  return "?";
+}
+
+/// Parses "relu", "gelu", "gelu_tanh" (or "gelu-tanh") and "silu".
+/// @throws InvalidArgument naming the value and the accepted ones.
+inline Activation parse_activation(std::string_view name) {
+  if (name == "relu") return Activation::relu;
+  if (name == "gelu") return Activation::gelu;
+  if (name == "gelu_tanh" || name == "gelu-tanh") return Activation::gelu_tanh;
+  if (name == "silu") return Activation::silu;
+  detail::fail<InvalidArgument>(
+      detail::concat("activation '", name, "' is unknown (relu, gelu, gelu_tanh, silu are)"));
+}
+
+/// Applies `a` elementwise, in place, to an assignable Eigen array expression.
+template <class Derived>
+void activate_inplace(Activation a, Eigen::ArrayBase<Derived>& x) noexcept {
+  using S = typename Derived::Scalar;
+  switch (a) {
+    case Activation::relu:
+      x = x.max(S(0));
+      break;
+    case Activation::gelu:
+      x = S(0.5) * x * (S(1) + (x * S(M_SQRT1_2)).erf());
+      break;
+    case Activation::gelu_tanh: {
+      const S k = S(0.7978845608028654);  // sqrt(2/pi)
+      x = S(0.5) * x * (S(1) + (k * (x + S(0.044715) * x.cube())).tanh());
+      break;
+    }
+    case Activation::silu:
+      x = x * x.logistic();
+      break;
+  }
+}
+
+/// Scalar form of `activate_inplace`, for oracles, gradients and tests.
+template <class S>
+S activate(Activation a, S x) noexcept {
+  switch (a) {
+    case Activation::relu:
+      return x > S(0) ? x : S(0);
+    case Activation::gelu:
+      return S(0.5) * x * (S(1) + std::erf(x * S(M_SQRT1_2)));
+    case Activation::gelu_tanh:
+      return S(0.5) * x * (S(1) + std::tanh(S(0.7978845608028654) * (x + S(0.044715) * x * x * x)));
+    case Activation::silu:
+      return x / (S(1) + std::exp(-x));
+  }
+  return x;
+}
+
+/// Numerically stable logistic sigmoid.
+template <class S>
+S sigmoid(S z) noexcept {
+  if (z >= S(0)) return S(1) / (S(1) + std::exp(-z));
+  const S e = std::exp(z);
+  return e / (S(1) + e);
+}
+
+/// One affine layer, y = W x + b.
+template <class Scalar>
+struct Linear {
+  RowMatrixX<Scalar> weight;  ///< [out, in]
+  VectorX<Scalar> bias;       ///< [out]
+  Index in_features() const noexcept { return weight.cols(); }
+  Index out_features() const noexcept { return weight.rows(); }
+};
+
+/// A multilayer perceptron: Linear, act, Linear, act, ..., Linear.
+/// @note Thread safety: const methods may run concurrently, each with its own Workspace.
+template <class Scalar>
+class Mlp {
+  static_assert(std::is_same_v<Scalar, float> || std::is_same_v<Scalar, double>,
+                "Mlp computes in float or double");
+
+ public:
+  /// Scratch for `forward` over up to `max_rows` rows; see `make_workspace`.
+  class Workspace {
+   public:
+    Workspace() = default;
+    Index max_rows() const noexcept { return max_rows_; }
+
+   private:
+    friend class Mlp;
+    Index max_rows_ = 0;
+    RowMatrixX<Scalar> ping_, pong_;  // hidden activations, [max_rows, max hidden width]
+    std::vector<detail::LayerGemm<Scalar>> gemms_;
+  };
+
+  Mlp() = default;
+
+  /// @throws InvalidArgument when there is no layer, a bias length differs from its
+  ///         layer's output count, or layer k's out differs from layer k+1's in.
+  Mlp(std::vector<Linear<Scalar>> layers, Activation activation)
+      : layers_(std::move(layers)), activation_(activation) {
+    BFA_CHECK(!layers_.empty(), "an MLP needs at least one layer (got 0)");
+    for (std::size_t k = 0; k < layers_.size(); ++k) {
+      const Linear<Scalar>& l = layers_[k];
+      BFA_CHECK(l.weight.rows() >= 1 && l.weight.cols() >= 1, "layer ", k, " has weight shape [",
+                l.weight.rows(), ", ", l.weight.cols(), "]; both must be >= 1");
+      BFA_CHECK(l.bias.size() == l.weight.rows(), "layer ", k, " has ", l.weight.rows(),
+                " outputs but its bias has ", l.bias.size(), " entries");
+      if (k + 1 < layers_.size()) {
+        BFA_CHECK(layers_[k + 1].weight.cols() == l.weight.rows(), "layer ", k, " has ",
+                  l.weight.rows(), " outputs but layer ", k + 1, " expects ",
+                  layers_[k + 1].weight.cols(), " inputs");
+      }
+    }
+  }
+
+  /// A seeded MLP with torch.nn.Linear's default initialisation (weights and biases
+  /// uniform in ±1/sqrt(in)), `widths` = {in, hidden..., out}. For tests, benchmarks and
+  /// the demo; the same seed gives the same weights on every platform.
+  static Mlp random(const std::vector<Index>& widths, Activation activation, std::uint64_t seed) {
+    BFA_CHECK(widths.size() >= 2, "an MLP needs at least 2 widths {in, out} (got ", widths.size(),
+              ")");
+    std::mt19937_64 rng(seed);
+    auto uniform = [&rng](double bound) {
+      // 53 random bits to [0, 1): the same on every standard library.
+      const double u = static_cast<double>(rng() >> 11) * 0x1.0p-53;
+      return (2.0 * u - 1.0) * bound;
+    };
+    std::vector<Linear<Scalar>> layers;
+    for (std::size_t k = 0; k + 1 < widths.size(); ++k) {
+      BFA_CHECK(widths[k] >= 1 && widths[k + 1] >= 1, "MLP width ", k, " or ", k + 1, " is < 1 (",
+                widths[k], ", ", widths[k + 1], ")");
+      Linear<Scalar> l;
+      l.weight.resize(widths[k + 1], widths[k]);
+      l.bias.resize(widths[k + 1]);
+      const double bound = 1.0 / std::sqrt(static_cast<double>(widths[k]));
+      for (Index i = 0; i < l.weight.size(); ++i) l.weight.data()[i] = Scalar(uniform(bound));
+      for (Index i = 0; i < l.bias.size(); ++i) l.bias[i] = Scalar(uniform(bound));
+      layers.push_back(std::move(l));
+    }
+    return Mlp(std::move(layers), activation);
+  }
+
+  Index depth() const noexcept { return static_cast<Index>(layers_.size()); }
+  Index in_features() const noexcept { return layers_.empty() ? 0 : layers_.front().in_features(); }
+  Index out_features() const noexcept {
+    return layers_.empty() ? 0 : layers_.back().out_features();
+  }
+  Activation activation() const noexcept { return activation_; }
+  const Linear<Scalar>& layer(Index k) const noexcept { return layers_[std::size_t(k)]; }
+  Linear<Scalar>& layer(Index k) noexcept { return layers_[std::size_t(k)]; }
+  const std::vector<Linear<Scalar>>& layers() const noexcept { return layers_; }
+  /// Widest hidden layer (0 for a single layer).
+  Index max_hidden_width() const noexcept {
+    Index w = 0;
+    for (std::size_t k = 0; k + 1 < layers_.size(); ++k) w = std::max(w, layers_[k].out_features());
+    return w;
+  }
+  /// True when every weight and bias is finite.
+  bool all_finite() const noexcept {
+    for (const auto& l : layers_)
+      if (!l.weight.allFinite() || !l.bias.allFinite()) return false;
+    return true;
+  }
+
+  /// Allocates the scratch for forward passes over up to `max_rows` rows.
+  Workspace make_workspace(Index max_rows) const {
+    BFA_CHECK(max_rows >= 0, "max_rows=", max_rows, " must be >= 0");
+    Workspace ws;
+    ws.max_rows_ = max_rows;
+    const Index h = max_hidden_width();
+    ws.ping_.resize(max_rows, h);
+    ws.pong_.resize(max_rows, h);
+    ws.gemms_.resize(layers_.size());
+    for (std::size_t k = 0; k < layers_.size(); ++k)
+      ws.gemms_[k].reserve(max_rows, layers_[k].out_features(), layers_[k].in_features());
+    return ws;
+  }
+
+  /// Logits of every row: y = f(x).
+  /// @param[in]  x   rows x in_features, row-major, any row stride (not copied)
+  /// @param[out] y   rows x out_features, row-major, any row stride
+  /// @param[in,out] ws  from make_workspace(m) with m >= rows; not shared between threads
+  /// Allocation-free.
+  void forward(const Scalar* x, Index x_stride, Index rows, Scalar* y, Index y_stride,
+               Workspace& ws) const noexcept {
+    BFA_ASSERT(rows <= ws.max_rows_);
+    const Scalar* in = x;
+    Index in_stride = x_stride;
+    for (std::size_t k = 0; k < layers_.size(); ++k) {
+      const Linear<Scalar>& l = layers_[k];
+      const bool last = k + 1 == layers_.size();
+      RowMatrixX<Scalar>& buf = (k % 2 == 0) ? ws.ping_ : ws.pong_;
+      Scalar* out = last ? y : buf.data();
+      const Index out_stride = last ? y_stride : buf.cols();
+      RowMap<Scalar> o(out, rows, l.out_features(), Eigen::OuterStride<>(out_stride));
+      o.rowwise() = l.bias.transpose();  // the GEMM accumulates onto the bias
+      ws.gemms_[k].run(in, in_stride, rows, l.weight.data(), out, out_stride);
+      if (!last) {
+        auto a = o.array();
+        activate_inplace(activation_, a);
+      }
+      in = out;
+      in_stride = out_stride;
+    }
+  }
+
+  /// Convenience overload on Eigen views (no copy for row-major inputs).
+  void forward(const ConstRowRef<Scalar>& x, RowRef<Scalar> y, Workspace& ws) const {
+    BFA_CHECK(x.cols() == in_features(), "input has ", x.cols(), " columns but the MLP expects ",
+              in_features());
+    BFA_CHECK(y.rows() == x.rows() && y.cols() == out_features(), "output is ", y.rows(), " x ",
+              y.cols(), " but should be ", x.rows(), " x ", out_features());
+    BFA_CHECK(x.rows() <= ws.max_rows(), "input has ", x.rows(), " rows but the workspace holds ",
+              ws.max_rows());
+    forward(x.data(), x.outerStride(), x.rows(), y.data(), y.outerStride(), ws);
+  }
+
+  /// Allocating convenience: returns rows x out_features logits.
+  RowMatrixX<Scalar> forward(const ConstRowRef<Scalar>& x) const {
+    Workspace ws = make_workspace(x.rows());
+    RowMatrixX<Scalar> y(x.rows(), out_features());
+    forward(x, y, ws);
+    return y;
+  }
+
+ private:
+  std::vector<Linear<Scalar>> layers_;
+  Activation activation_ = Activation::gelu;
+};
+
+extern template class Mlp<float>;
+extern template class Mlp<double>;
+
+}  // namespace bfa

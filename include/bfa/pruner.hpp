@@ -1,0 +1,356 @@
+#pragma once
+/// @file pruner.hpp
+/// `Pruner<Scalar>`: BFA++ end to end. Configure once (validates everything, allocates all
+/// scratch), then `prune()` per control step: heads → SAW → hierarchical selection →
+/// gather of the kept rows (and of any aligned side arrays) into caller buffers of K rows.
+/// `prune()` does not allocate.
+
+#include <algorithm>
+#include <cstring>
+#include <initializer_list>
+#include <memory>
+#include <type_traits>
+#include <vector>
+
+#include "bfa/detail/thread_pool.hpp"
+#include "bfa/error.hpp"
+#include "bfa/heads.hpp"
+#include "bfa/layout.hpp"
+#include "bfa/mlp.hpp"
+#include "bfa/selection.hpp"
+#include "bfa/tensor.hpp"
+
+namespace bfa {
+
+/// An array with one row per token (N rows, or B·N for a batch), e.g. RDT's position
+/// embeddings, whose kept rows are gathered together with the tokens. Any element type:
+/// rows are copied as bytes.
+class SideArray {
+ public:
+  template <class T>
+  SideArray(TokenMap<T> in, MutableTokenMap<T> out)
+      : src_(reinterpret_cast<const unsigned char*>(in.data())),
+        dst_(reinterpret_cast<unsigned char*>(out.data())),
+        src_rows_(in.rows()),
+        dst_rows_(out.rows()),
+        src_cols_(in.cols()),
+        dst_cols_(out.cols()),
+        src_stride_(in.row_stride() * Index(sizeof(T))),
+        dst_stride_(out.row_stride() * Index(sizeof(T))),
+        row_bytes_(in.cols() * Index(sizeof(T))) {}
+
+  Index input_rows() const noexcept { return src_rows_; }
+  Index output_rows() const noexcept { return dst_rows_; }
+
+ private:
+  template <class S>
+  friend class Pruner;
+  friend void gather(const SideArray&, const Index*, Index, Index, Index) noexcept;
+  const unsigned char* src_;
+  unsigned char* dst_;
+  Index src_rows_, dst_rows_, src_cols_, dst_cols_, src_stride_, dst_stride_, row_bytes_;
+};
+
+/// A non-owning list of side arrays (from a braced list or a std::vector).
+class SideArrays {
+ public:
+  SideArrays() = default;
+  // The list's array lives until the end of the full expression of the call it is
+  // passed to, which is as long as a SideArrays parameter is used.
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Winit-list-lifetime"
+#endif
+  SideArrays(std::initializer_list<SideArray> list) : data_(list.begin()), size_(list.size()) {}
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC diagnostic pop
+#endif
+  SideArrays(const std::vector<SideArray>& v) : data_(v.data()), size_(v.size()) {}
+  const SideArray* begin() const noexcept {
+    return data_;
+  }
+  const SideArray* end() const noexcept {
+    return data_ + size_;
+  }
+  std::size_t size() const noexcept {
+    return size_;
+  }
+
+ private:
+  const SideArray* data_ = nullptr;
+  std::size_t size_ = 0;
+};
+
+/// Copies rows `kept[0..k)` + `src_base` of a side array to output rows `dst_base..+k`.
+inline void gather(const SideArray& a, const Index* kept, Index k, Index src_base,
+                   Index dst_base) noexcept {
+  for (Index i = 0; i < k; ++i)
+    std::memcpy(a.dst_ + (dst_base + i) * a.dst_stride_,
+                a.src_ + (src_base + kept[i]) * a.src_stride_, std::size_t(a.row_bytes_));
+}
+
+/// Copies rows `kept[0..k)` of `in` to rows 0..k of `out` (the pruned token matrix).
+template <class T>
+void gather_rows(TokenMap<T> in, const Index* kept, Index k, MutableTokenMap<T> out) {
+  BFA_CHECK(out.rows() == k && out.cols() == in.cols(), "output is ", out.rows(), " x ", out.cols(),
+            " but the pruned matrix is ", k, " x ", in.cols());
+  for (Index i = 0; i < k; ++i) {
+    BFA_CHECK(kept[i] >= 0 && kept[i] < in.rows(), "kept index ", kept[i], " is outside [0, ",
+              in.rows(), ")");
+    std::memcpy(out.row(i), in.row(kept[i]), std::size_t(in.cols()) * sizeof(T));
+  }
+}
+
+/// Configuration of a Pruner. Paper defaults everywhere.
+struct PrunerOptions {
+  SelectionOptions selection;  ///< α, β, SAW, strict
+  Index max_batch = 1;         ///< largest batch `prune_batch` will be given
+  Index threads = 1;           ///< team size for `prune_batch` (1: the caller only)
+};
+
+/// BFA++ token pruning with the two trained heads.
+///
+/// @tparam Scalar  arithmetic type, float or double. Token buffers may be float, double,
+///                 Eigen::half or Eigen::bfloat16; other than Scalar they are converted
+///                 row by row into a buffer sized at configuration.
+/// @note Thread safety: `prune` and `prune_batch` use the object's scratch: one call at a
+///       time per Pruner. Use one Pruner per thread, or `prune_batch` with threads > 1.
+template <class Scalar>
+class Pruner {
+  static_assert(std::is_same_v<Scalar, float> || std::is_same_v<Scalar, double>);
+
+ public:
+  /// Validates the heads against the layout and options and allocates every buffer.
+  /// @param heads   Intra-IP (D → 1) and Inter-IP (V·D_c → V); D_c = D means summaries
+  ///                may be token means, otherwise CLS rows must be passed
+  /// @throws InvalidArgument naming the quantity and both values.
+  Pruner(Heads<Scalar> heads, const ViewLayout& layout, PrunerOptions options = {})
+      : heads_(std::move(heads)), layout_(layout), options_(std::move(options)) {
+    heads_.validate();
+    BFA_CHECK(heads_.inter.out_features() == layout.num_views(), "the inter head has ",
+              heads_.inter.out_features(), " outputs but the layout has V=", layout.num_views(),
+              " views");
+    BFA_CHECK(heads_.all_finite(), "the heads hold a non-finite weight or bias");
+    BFA_CHECK(options_.max_batch >= 1, "max_batch=", options_.max_batch, " must be >= 1");
+    BFA_CHECK(options_.threads >= 1, "threads=", options_.threads, " must be >= 1");
+    d_ = heads_.token_dim();
+    dc_ = heads_.summary_dim();
+    const Selector<Scalar> selector(layout_, options_.selection);
+    k_ = selector.output_size();
+    const Index team = std::min(options_.threads, options_.max_batch);
+    contexts_.reserve(std::size_t(team));
+    for (Index t = 0; t < team; ++t) contexts_.push_back(make_context(selector));
+    results_.reserve(std::size_t(options_.max_batch));
+    for (Index b = 0; b < options_.max_batch; ++b) results_.push_back(selector.make_result());
+    if (team > 1) pool_ = std::make_unique<detail::ThreadPool>(team);
+  }
+
+  Pruner(Pruner&&) noexcept = default;
+  Pruner& operator=(Pruner&&) noexcept = default;
+
+  /// K, the number of rows every prune writes.
+  Index output_size() const noexcept { return k_; }
+  /// N, the number of token rows every observation must have.
+  Index input_size() const noexcept { return layout_.num_tokens(); }
+  /// D.
+  Index token_dim() const noexcept { return d_; }
+  /// D_c.
+  Index summary_dim() const noexcept { return dc_; }
+  /// True when observations may come without CLS rows (D_c = D: token means are used).
+  bool accepts_mean_summaries() const noexcept { return dc_ == d_; }
+  const ViewLayout& layout() const noexcept { return layout_; }
+  const Heads<Scalar>& heads() const noexcept { return heads_; }
+  const PrunerOptions& options() const noexcept { return options_; }
+  const HierarchicalSelector& hierarchy() const noexcept {
+    return contexts_.front().selector.hierarchy();
+  }
+
+  /// Scores and selects one observation without writing tokens.
+  /// @param tokens  N x D, view-major raster order, any row stride (not copied)
+  /// @param cls     V x D_c CLS rows, or empty to use the per-view token means
+  template <class T>
+  const BasicSelection<Scalar>& select(TokenMap<T> tokens, TokenMap<T> cls = {}) {
+    check_inputs(tokens, cls, 1);
+    run_one(contexts_.front(), tokens.data(), tokens.row_stride(), cls.data(), cls.row_stride(),
+            results_.front());
+    return results_.front();
+  }
+
+  /// Prunes one observation: writes the K kept token rows to `out` (and the same rows of
+  /// each side array), in ascending index order. Allocation-free.
+  /// @param tokens  N x D, any row stride
+  /// @param out     K x D, any row stride
+  /// @param sides   arrays of N rows each, with outputs of K rows
+  /// @param cls     V x D_c, or empty for token means
+  /// @return the selection (valid until the next call)
+  template <class T>
+  const BasicSelection<Scalar>& prune(TokenMap<T> tokens, MutableTokenMap<T> out,
+                                      SideArrays sides = {}, TokenMap<T> cls = {}) {
+    check_inputs(tokens, cls, 1);
+    check_outputs(out, sides, 1);
+    BasicSelection<Scalar>& r = results_.front();
+    run_one(contexts_.front(), tokens.data(), tokens.row_stride(), cls.data(), cls.row_stride(), r);
+    write_item(tokens, out, sides, r, 0);
+    return r;
+  }
+
+  /// Prunes B observations stacked in one buffer: tokens B·N x D (observation b at rows
+  /// b·N..), out B·K x D, side arrays B·N → B·K rows, cls B·V x D_c or empty. Runs on
+  /// options().threads threads; results are identical to B single calls.
+  template <class T>
+  void prune_batch(Index batch, TokenMap<T> tokens, MutableTokenMap<T> out, SideArrays sides = {},
+                   TokenMap<T> cls = {}) {
+    BFA_CHECK(batch >= 1 && batch <= options_.max_batch, "batch=", batch,
+              " is outside [1, max_batch=", options_.max_batch, "]");
+    check_inputs(tokens, cls, batch);
+    check_outputs(out, sides, batch);
+    BatchTask<T> task{this, batch, tokens, out, sides, cls};
+    if (pool_) {
+      pool_->run(&BatchTask<T>::run, &task);
+    } else {
+      BatchTask<T>::run(&task, 0);
+    }
+  }
+
+  /// The selection of batch item b after `prune_batch` (item 0 after `prune`).
+  const BasicSelection<Scalar>& selection(Index b = 0) const {
+    BFA_CHECK(b >= 0 && b < Index(results_.size()), "batch item ", b, " is outside [0, ",
+              results_.size(), ")");
+    return results_[std::size_t(b)];
+  }
+
+ private:
+  struct Context {
+    typename Mlp<Scalar>::Workspace intra_ws, inter_ws;
+    RowMatrixX<Scalar> converted;  // N x D, for element types other than Scalar
+    VectorX<Scalar> logits;        // N
+    VectorX<Scalar> intra;         // N
+    RowMatrixX<Scalar> summary;    // V x D_c, read as one row of V·D_c
+    VectorX<Scalar> inter;         // V
+    Selector<Scalar> selector;
+  };
+
+  template <class T>
+  struct BatchTask {
+    Pruner* self;
+    Index batch;
+    TokenMap<T> tokens;
+    MutableTokenMap<T> out;
+    SideArrays sides;
+    TokenMap<T> cls;
+
+    static void run(void* p, Index member) {
+      auto& t = *static_cast<BatchTask*>(p);
+      Pruner& s = *t.self;
+      const Index team = Index(s.contexts_.size());
+      const Index lo = t.batch * member / team, hi = t.batch * (member + 1) / team;
+      const Index N = s.layout_.num_tokens(), V = s.layout_.num_views();
+      for (Index b = lo; b < hi; ++b) {
+        BasicSelection<Scalar>& r = s.results_[std::size_t(b)];
+        s.run_one(s.contexts_[std::size_t(member)], t.tokens.row(b * N), t.tokens.row_stride(),
+                  t.cls.empty() ? nullptr : t.cls.row(b * V), t.cls.row_stride(), r);
+        s.write_item(t.tokens, t.out, t.sides, r, b);
+      }
+    }
+  };
+
+  Context make_context(const Selector<Scalar>& selector) const {
+    const Index N = layout_.num_tokens(), V = layout_.num_views();
+    return Context{heads_.intra.make_workspace(N),
+                   heads_.inter.make_workspace(1),
+                   RowMatrixX<Scalar>(N, d_),
+                   VectorX<Scalar>(N),
+                   VectorX<Scalar>(N),
+                   RowMatrixX<Scalar>(V, dc_),
+                   VectorX<Scalar>(V),
+                   selector};
+  }
+
+  template <class T>
+  void check_inputs(const TokenMap<T>& tokens, const TokenMap<T>& cls, Index batch) const {
+    const Index N = layout_.num_tokens(), V = layout_.num_views();
+    BFA_CHECK(tokens.cols() == d_, "tokens have D=", tokens.cols(), " but the intra head expects ",
+              d_);
+    BFA_CHECK(tokens.rows() == batch * N, "tokens have ", tokens.rows(), " rows but ", batch,
+              " observation(s) of the layout need ", batch * N, " (N=", N, ")");
+    if (cls.empty()) {
+      BFA_CHECK(accepts_mean_summaries(), "no CLS rows given, but the inter head expects D_c=", dc_,
+                " (V*D_c=", heads_.inter.in_features(), ") and token means have D=", d_);
+    } else {
+      BFA_CHECK(cls.cols() == dc_, "CLS rows have D_c=", cls.cols(), " but the inter head expects ",
+                dc_, " (", heads_.inter.in_features(), " inputs / V=", V, ")");
+      BFA_CHECK(cls.rows() == batch * V, "CLS has ", cls.rows(), " rows but ", batch,
+                " observation(s) of V=", V, " views need ", batch * V);
+    }
+  }
+
+  template <class T>
+  void check_outputs(const MutableTokenMap<T>& out, SideArrays sides, Index batch) const {
+    const Index N = layout_.num_tokens();
+    BFA_CHECK(out.cols() == d_, "output has ", out.cols(), " columns but tokens have D=", d_);
+    BFA_CHECK(out.rows() == batch * k_, "output has ", out.rows(), " rows but ", batch,
+              " observation(s) keep ", batch * k_, " (K=", k_, ")");
+    Index i = 0;
+    for (const SideArray& a : sides) {
+      BFA_CHECK(a.src_rows_ == batch * N, "side array ", i, " has ", a.src_rows_,
+                " rows but the tokens have ", batch * N);
+      BFA_CHECK(a.dst_rows_ == batch * k_, "side array ", i, " output has ", a.dst_rows_,
+                " rows but must have ", batch * k_, " (K=", k_, ")");
+      BFA_CHECK(a.dst_cols_ == a.src_cols_, "side array ", i, " output has ", a.dst_cols_,
+                " columns but its input has ", a.src_cols_);
+      ++i;
+    }
+  }
+
+  // Heads → scores → selection for one observation. Allocation-free.
+  template <class T>
+  void run_one(Context& c, const T* tokens, Index stride, const T* cls, Index cls_stride,
+               BasicSelection<Scalar>& result) {
+    const Index N = layout_.num_tokens(), V = layout_.num_views();
+    const Scalar* x = nullptr;
+    Index x_stride = 0;
+    if constexpr (std::is_same_v<T, Scalar>) {
+      x = tokens;
+      x_stride = stride;
+    } else {
+      c.converted =
+          ConstRowMap<T>(tokens, N, d_, Eigen::OuterStride<>(stride)).template cast<Scalar>();
+      x = c.converted.data();
+      x_stride = d_;
+    }
+    heads_.intra.forward(x, x_stride, N, c.logits.data(), 1, c.intra_ws);
+    c.intra = c.logits.array().logistic();
+    if (cls != nullptr) {
+      c.summary =
+          ConstRowMap<T>(cls, V, dc_, Eigen::OuterStride<>(cls_stride)).template cast<Scalar>();
+    } else {
+      mean_summaries(layout_, x, x_stride, d_, c.summary.data());
+    }
+    heads_.inter.forward(c.summary.data(), V * dc_, 1, c.inter.data(), V, c.inter_ws);
+    c.inter = c.inter.array().logistic();
+    c.selector.select(c.intra.data(), c.inter.data(), result);
+  }
+
+  template <class T>
+  void write_item(const TokenMap<T>& tokens, const MutableTokenMap<T>& out, SideArrays sides,
+                  const BasicSelection<Scalar>& r, Index b) const noexcept {
+    const Index N = layout_.num_tokens();
+    const std::size_t row_bytes = std::size_t(d_) * sizeof(T);
+    for (Index i = 0; i < k_; ++i)
+      std::memcpy(out.row(b * k_ + i), tokens.row(b * N + r.kept[std::size_t(i)]), row_bytes);
+    for (const SideArray& a : sides) gather(a, r.kept.data(), k_, b * N, b * k_);
+  }
+
+  Heads<Scalar> heads_;
+  ViewLayout layout_;
+  PrunerOptions options_;
+  Index d_ = 0, dc_ = 0, k_ = 0;
+  std::vector<Context> contexts_;
+  std::vector<BasicSelection<Scalar>> results_;
+  std::unique_ptr<detail::ThreadPool> pool_;
+};
+
+extern template class Pruner<float>;
+extern template class Pruner<double>;
+
+}  // namespace bfa
