@@ -31,6 +31,13 @@ include(BfaDependencies)
 
 add_library(bfa
   src/version.cpp
+  src/train.cpp
+  src/annotate.cpp
+  src/viz.cpp
+  src/io/safetensors.cpp
+  src/io/tokens.cpp
+  src/io/weights.cpp
+  src/instantiations.cpp
 )
 add_library(bfa::bfa ALIAS bfa)
 target_compile_features(bfa PUBLIC cxx_std_17)

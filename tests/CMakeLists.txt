@@ -13,4 +13,40 @@ function(bfa_add_test name)
     PROPERTIES ENVIRONMENT "BFA_TEST_TMP=${CMAKE_CURRENT_BINARY_DIR}/tmp")
 endfunction()
 
+# Downstream use, both ways: add_subdirectory of the source tree, and find_package after
+# installing this build tree into a scratch prefix.
+option(BFA_CONSUMER_TESTS "Build a consumer project against bfa as part of the suite" ON)
+if(BFA_CONSUMER_TESTS)
+  set(consumer_src ${CMAKE_CURRENT_SOURCE_DIR}/cmake/consumer)
+  set(consumer_work ${CMAKE_CURRENT_BINARY_DIR}/consumer)
+  add_test(NAME consumer.add_subdirectory
+           COMMAND ${CMAKE_COMMAND} -DMODE=subdirectory -DSOURCE=${consumer_src}
+                   -DWORK=${consumer_work}/subdirectory -DBFA_SOURCE_DIR=${PROJECT_SOURCE_DIR}
+                   -P ${CMAKE_CURRENT_SOURCE_DIR}/cmake/run_consumer.cmake)
+  add_test(NAME consumer.install
+           COMMAND ${CMAKE_COMMAND} --install ${PROJECT_BINARY_DIR} --prefix ${consumer_work}/prefix)
+  add_test(NAME consumer.find_package
+           COMMAND ${CMAKE_COMMAND} -DMODE=package -DSOURCE=${consumer_src}
+                   -DWORK=${consumer_work}/package -DPREFIX=${consumer_work}/prefix
+                   -P ${CMAKE_CURRENT_SOURCE_DIR}/cmake/run_consumer.cmake)
+  set_tests_properties(consumer.install PROPERTIES FIXTURES_SETUP bfa_installed)
+  set_tests_properties(consumer.find_package PROPERTIES FIXTURES_REQUIRED bfa_installed)
+  set_tests_properties(consumer.add_subdirectory consumer.find_package PROPERTIES TIMEOUT 900)
+endif()
+
 # --- test executables (one line per area) ---
+bfa_add_test(bfa_io_tests safetensors_test.cpp)
+bfa_add_test(bfa_viz_tests viz_test.cpp)
+bfa_add_test(bfa_core_tests
+  tensor_test.cpp mlp_test.cpp spatial_weighting_test.cpp selection_test.cpp pruner_test.cpp)
+# Its own executable: it replaces the C allocator to count allocations.
+bfa_add_test(bfa_alloc_tests alloc_test.cpp)
+bfa_add_test(bfa_annotate_tests annotate_test.cpp)
+bfa_add_test(bfa_train_tests train_test.cpp)
+bfa_add_test(bfa_weights_tests weights_test.cpp)
+if(TARGET bfa_cli)
+  bfa_add_test(bfa_cli_tests cli_test.cpp)
+  target_link_libraries(bfa_cli_tests PRIVATE nlohmann_json::nlohmann_json)
+  target_compile_definitions(bfa_cli_tests PRIVATE BFA_CLI_PATH="$<TARGET_FILE:bfa_cli>")
+  add_dependencies(bfa_cli_tests bfa_cli)
+endif()

@@ -1,0 +1,2 @@
+add_executable(bfa_example_prune_pi0 prune_pi0.cpp)
+target_link_libraries(bfa_example_prune_pi0 PRIVATE bfa::bfa bfa_project_options)

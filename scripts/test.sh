@@ -1,0 +1,16 @@
+#!/usr/bin/env bash
+# Installs what is missing, builds the development preset and runs the whole suite, then
+# does the same under AddressSanitizer + UndefinedBehaviorSanitizer. This is what CI runs.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+jobs="${BFA_JOBS:-$(nproc)}"
+
+scripts/install-deps.sh
+
+cmake --preset dev
+cmake --build --preset dev -j "$jobs"
+ctest --preset dev -j "$jobs"
+
+cmake --preset asan
+cmake --build --preset asan -j "$jobs"
+ctest --preset asan -j "$jobs"

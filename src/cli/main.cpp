@@ -1,0 +1,47 @@
+// bfa: the command-line face of the library (SPEC §10).
+#include <iostream>
+#include <string>
+
+#include "bfa/error.hpp"
+#include "bfa/version.hpp"
+#include "commands.hpp"
+
+namespace {
+
+// Errors are one line: the library's messages have none, but file names might.
+std::string one_line(std::string s) {
+  for (char& c : s)
+    if (c == '\n' || c == '\r') c = ' ';
+  return s;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  CLI::App app{
+      "bfa " BFA_VERSION_STRING
+      " - BFA++ hierarchical visual token pruning for multi-view robot policies.\n"
+      "Scores tokens with the trained Intra-IP/Inter-IP heads, smooths them spatially and keeps "
+      "a fixed number K per observation. Every command prints JSON (or a table) on stdout; "
+      "errors are one line on stderr (exit 2 for usage, 1 otherwise).",
+      "bfa"};
+  app.require_subcommand(1);
+  app.set_version_flag("--version", BFA_VERSION_STRING);
+  bfa::cli::add_select(app);
+  bfa::cli::add_prune(app);
+  bfa::cli::add_inspect(app);
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    if (e.get_exit_code() == 0) return app.exit(e);  // --help, --version
+    std::cerr << "bfa: " << one_line(e.what()) << " (see bfa --help)\n";
+    return 2;
+  } catch (const bfa::cli::UsageError& e) {
+    std::cerr << "bfa: " << one_line(e.what()) << " (see bfa --help)\n";
+    return 2;
+  } catch (const std::exception& e) {
+    std::cerr << "bfa: " << one_line(e.what()) << "\n";
+    return 1;
+  }
+  return 0;
+}
