@@ -31,6 +31,9 @@ include(BfaDependencies)
 
 add_library(bfa
   src/version.cpp
+  src/quality.cpp
+  src/strategies.cpp
+  src/synthetic.cpp
   src/train.cpp
   src/annotate.cpp
   src/viz.cpp

@@ -31,7 +31,10 @@ inline void note() {
 }  // namespace
 
 #ifdef BFA_COUNT_WITH_ASAN_HOOKS
-#include <sanitizer/allocator_interface.h>
+// Declared here rather than through <sanitizer/allocator_interface.h>, which GCC does
+// not ship; both GCC's and clang's AddressSanitizer runtimes define it.
+extern "C" int __sanitizer_install_malloc_and_free_hooks(
+    void (*malloc_hook)(const volatile void*, std::size_t), void (*free_hook)(const volatile void*));
 namespace {
 void on_malloc(const volatile void*, std::size_t) {
   note();

@@ -42,5 +42,6 @@ void print_json(const nlohmann::json& j);
 void add_select(CLI::App& root);
 void add_prune(CLI::App& root);
 void add_inspect(CLI::App& root);
+void add_demo(CLI::App& root);
 
 }  // namespace bfa::cli

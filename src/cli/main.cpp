@@ -30,6 +30,7 @@ int main(int argc, char** argv) {
   bfa::cli::add_select(app);
   bfa::cli::add_prune(app);
   bfa::cli::add_inspect(app);
+  bfa::cli::add_demo(app);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

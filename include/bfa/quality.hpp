@@ -1,0 +1,86 @@
+#pragma once
+/// @file quality.hpp
+/// The quality benchmark: the paper's comparison, on seeded synthetic scenes.
+///
+/// Makes training and held-out episodes (synthetic.hpp), labels them from their boxes and
+/// arm phases (annotate.hpp), fits both heads on the training frames (train.hpp), then
+/// runs every strategy (strategies.hpp) on every held-out frame at the same budget and
+/// reports, row by row in the order of the paper's ablation table:
+///  - recall: the share of task-relevant tokens (patch label 1) that are kept;
+///  - camera share: the share of kept tokens that come from a camera that matters in that
+///    frame (view label 1: the head camera, and a wrist camera while its arm interacts);
+///  - K (the mean output size where a strategy's size is adaptive) and time per call.
+/// `bfa demo` prints this table; docs/strategies.md defines the metrics for `pool`.
+
+#include <cstdint>
+#include <functional>
+#include <string>
+#include <vector>
+
+#include "bfa/heads.hpp"
+#include "bfa/selection.hpp"
+#include "bfa/synthetic.hpp"
+#include "bfa/train.hpp"
+
+namespace bfa {
+
+/// Knobs of the benchmark (defaults: the demo's embedded configuration).
+struct QualityOptions {
+  SceneOptions scene;          ///< pi0 geometry by default (3 views of 16x16), D = 64
+  Index train_episodes = 6;    ///< episodes the heads are fitted on
+  Index heldout_episodes = 3;  ///< episodes every strategy is scored on
+  std::uint64_t seed = 1;      ///< episodes, heads' initialisation, `random`
+  Index intra_hidden = 64;     ///< Intra-IP: D -> intra_hidden -> 1
+  Index inter_hidden = 32;     ///< Inter-IP: V·D -> inter_hidden -> V
+  Activation activation = Activation::gelu;
+  TrainOptions train = default_train();
+  SelectionOptions selection;           ///< α, β, SAW: paper defaults
+  std::vector<std::string> strategies;  ///< empty: strategy_names()
+  Index timing_repeats = 3;             ///< calls per held-out frame timed for each strategy
+
+  static TrainOptions default_train() {
+    TrainOptions t;
+    t.epochs = 6;
+    t.batch_size = 16;
+    t.learning_rate = 3e-3;
+    return t;
+  }
+};
+
+/// One row of the table.
+struct QualityRow {
+  std::string strategy;     ///< make_strategy name
+  std::string label;        ///< the paper's row label
+  double recall = 0;        ///< kept relevant tokens / relevant tokens, over held-out frames
+  double camera_share = 0;  ///< kept tokens from cameras that matter / kept tokens
+  double mean_k = 0;        ///< mean output size (K unless adaptive)
+  bool adaptive = false;    ///< the output size depends on the scores
+  bool pooled = false;      ///< outputs are pooled rows, not input tokens
+  double p50_us = 0;        ///< median time of one strategy call (scores given)
+  double p99_us = 0;
+};
+
+/// Everything the benchmark produced, for printing and pictures.
+struct QualityReport {
+  QualityOptions options;
+  std::vector<Episode> train, heldout;
+  double annotation_agreement = 0;  ///< share of patch labels where annotate() = ground truth
+  std::vector<EpochReport> epochs;  ///< training progress
+  EvalMetrics heads_heldout;        ///< the trained heads on the held-out frames
+  Heads<float> heads;
+  Index budget = 0;         ///< K of the configuration
+  double heads_p50_us = 0;  ///< one Pruner::select call (heads + SAW + selection)
+  std::vector<QualityRow> rows;
+};
+
+/// Progress lines ("episodes: ...", "train: epoch 3/6 ...") go to `progress` when given.
+QualityReport run_quality(const QualityOptions& options,
+                          const std::function<void(const std::string&)>& progress = {});
+
+/// The table as GitHub-flavoured Markdown.
+std::string quality_markdown(const QualityReport& report);
+
+/// The table and its context as one JSON document.
+std::string quality_json(const QualityReport& report);
+
+}  // namespace bfa

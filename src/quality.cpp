@@ -1,0 +1,304 @@
+#include "bfa/quality.hpp"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <nlohmann/json.hpp>
+#include <sstream>
+
+#include "bfa/annotate.hpp"
+#include "bfa/pruner.hpp"
+#include "bfa/strategies.hpp"
+
+namespace bfa {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+double micros(Clock::duration d) {
+  return std::chrono::duration<double, std::micro>(d).count();
+}
+
+double percentile(std::vector<double> v, double q) {
+  if (v.empty()) return 0;
+  std::sort(v.begin(), v.end());
+  return v[std::min(v.size() - 1, std::size_t(q * double(v.size())))];
+}
+
+// The episode's boxes as an annotation tool would have written them: target and gripper
+// boxes label patches; the target also counts as an object for interaction detection.
+BoxTable box_table(const Episode& e, Index episode) {
+  BoxTable t;
+  t.source = "synthetic episode " + std::to_string(e.seed);
+  for (Index f = 0; f < e.num_frames(); ++f)
+    for (Index v = 0; v < e.num_views(); ++v) {
+      const ViewBoxes& b = e.frames[std::size_t(f)].boxes[std::size_t(v)];
+      for (std::size_t a = 0; a < b.grippers.size(); ++a)
+        if (!b.grippers[a].empty())
+          t.boxes.push_back({episode, f, v, BoxKind::gripper, Index(a), b.grippers[a], 0});
+      for (const Box& x : b.targets)
+        if (!x.empty()) t.boxes.push_back({episode, f, v, BoxKind::target, -1, x, 0});
+    }
+  return t;
+}
+
+// The arm phases as manual phase intervals.
+PhaseTable phase_table(const Episode& e, Index episode) {
+  PhaseTable t;
+  for (Index a = 0; a < e.num_arms(); ++a) {
+    Index first = 0;
+    for (Index f = 1; f <= e.num_frames(); ++f) {
+      const Phase p = e.frames[std::size_t(first)].phases[std::size_t(a)];
+      if (f == e.num_frames() || e.frames[std::size_t(f)].phases[std::size_t(a)] != p) {
+        t.add({episode, a, p, first, f - 1});
+        first = f;
+      }
+    }
+  }
+  return t;
+}
+
+// Labels every frame of `e` through annotate() and returns the share of patch labels that
+// agree with the generator's ground truth.
+double annotate_episode(const Episode& e, std::vector<Example<float>>& out) {
+  AnnotationConfig config;
+  for (Index v = 0; v < e.num_views(); ++v) config.views.push_back({e.layout.grid(v), e.patch, {}});
+  config.roles = e.roles;
+  config.label_objects = false;
+  const PhaseTable phases = phase_table(e, 0);
+  const std::vector<EpisodeLabels> labels = annotate(box_table(e, 0), config, &phases);
+  const EpisodeLabels& l = labels.front();
+  double agree = 0, total = 0;
+  for (Index f = 0; f < e.num_frames(); ++f) {
+    const Frame& fr = e.frames[std::size_t(f)];
+    Example<float> x;
+    x.tokens = fr.tokens;
+    x.intra_labels = l.patch.row(f).transpose();
+    x.inter_labels = l.view.row(f).transpose();
+    for (Index n = 0; n < x.intra_labels.size(); ++n, ++total)
+      agree += x.intra_labels[n] == fr.patch_labels[std::size_t(n)];
+    out.push_back(std::move(x));
+  }
+  return total > 0 ? agree / total : 1.0;
+}
+
+// Rows of the pooled cells of one view: the AdaptiveAvgPool2d cell bounds.
+Index cell_begin(Index i, Index in, Index out) {
+  return (i * in) / out;
+}
+Index cell_end(Index i, Index in, Index out) {
+  return ((i + 1) * in + out - 1) / out;
+}
+
+struct Counts {
+  double relevant = 0, relevant_kept = 0, kept = 0, kept_important = 0, outputs = 0;
+};
+
+void score_indices(const ViewLayout& layout, const Frame& fr, const StrategyResult& r, Counts& c) {
+  for (float y : fr.patch_labels) c.relevant += y;
+  for (Index g : r.kept) {
+    c.relevant_kept += fr.patch_labels[std::size_t(g)];
+    c.kept_important += fr.view_labels[std::size_t(layout.view_of(g))];
+  }
+  c.kept += double(r.kept.size());
+  c.outputs += double(r.kept.size());
+}
+
+// For pooled rows a relevant token counts in proportion to the share of its cell it
+// fills: full credit only at full resolution (docs/strategies.md).
+void score_pooled(const ViewLayout& layout, const Frame& fr, const StrategyResult& r, Counts& c) {
+  for (float y : fr.patch_labels) c.relevant += y;
+  for (Index v = 0; v < layout.num_views(); ++v) {
+    const Grid in = layout.grid(v), out = r.pooled_grids[std::size_t(v)];
+    for (Index i = 0; i < out.rows; ++i)
+      for (Index j = 0; j < out.cols; ++j) {
+        double rel = 0, size = 0;
+        for (Index y = cell_begin(i, in.rows, out.rows); y < cell_end(i, in.rows, out.rows); ++y)
+          for (Index x = cell_begin(j, in.cols, out.cols); x < cell_end(j, in.cols, out.cols);
+               ++x) {
+            rel += fr.patch_labels[std::size_t(layout.global(v, y, x))];
+            size += 1;
+          }
+        c.relevant_kept += rel / size;
+        c.kept_important += fr.view_labels[std::size_t(v)];
+        c.kept += 1;
+      }
+  }
+  c.outputs += double(r.pooled.rows());
+}
+
+}  // namespace
+
+QualityReport run_quality(const QualityOptions& o,
+                          const std::function<void(const std::string&)>& progress) {
+  auto say = [&](const std::string& s) {
+    if (progress) progress(s);
+  };
+  BFA_CHECK(o.train_episodes >= 1, "train_episodes=", o.train_episodes, " must be >= 1");
+  BFA_CHECK(o.heldout_episodes >= 1, "heldout_episodes=", o.heldout_episodes, " must be >= 1");
+  BFA_CHECK(o.timing_repeats >= 1, "timing_repeats=", o.timing_repeats, " must be >= 1");
+  QualityReport rep;
+  rep.options = o;
+
+  // 1. Episodes: distinct seeds for training and held-out.
+  for (Index i = 0; i < o.train_episodes; ++i)
+    rep.train.push_back(make_episode(o.scene, o.seed * 7919 + std::uint64_t(i)));
+  for (Index i = 0; i < o.heldout_episodes; ++i)
+    rep.heldout.push_back(make_episode(o.scene, o.seed * 7919 + 1000003 + std::uint64_t(i)));
+  const ViewLayout layout = rep.train.front().layout;
+  const Index V = layout.num_views(), D = o.scene.token_dim;
+  say("episodes: " + std::to_string(o.train_episodes) + " training + " +
+      std::to_string(o.heldout_episodes) + " held-out, " +
+      std::to_string(rep.train.front().num_frames()) + " frames each, V=" + std::to_string(V) +
+      " views, N=" + std::to_string(layout.num_tokens()) + ", D=" + std::to_string(D));
+
+  // 2. Labels from boxes and phases.
+  Dataset<float> train{layout, {}}, held{layout, {}};
+  double agree = 0;
+  for (const Episode& e : rep.train) agree += annotate_episode(e, train.examples);
+  for (const Episode& e : rep.heldout) agree += annotate_episode(e, held.examples);
+  rep.annotation_agreement = agree / double(rep.train.size() + rep.heldout.size());
+  {
+    std::ostringstream s;
+    s << "annotate: " << train.size() + held.size() << " frames labelled from boxes and phases, "
+      << 100.0 * rep.annotation_agreement << "% of patch labels equal the scene's ground truth";
+    say(s.str());
+  }
+
+  // 3. Fit both heads on the training frames.
+  rep.heads =
+      Heads<float>::random(D, V, D, {o.intra_hidden}, {o.inter_hidden}, o.activation, o.seed);
+  TrainOptions topt = o.train;
+  topt.seed = o.seed;
+  rep.epochs = fit(rep.heads, train, topt, &held, [&](const EpochReport& r) {
+    std::ostringstream s;
+    s.precision(4);
+    s << "train: epoch " << r.epoch << "/" << topt.epochs << " loss " << r.train_loss;
+    if (r.heldout)
+      s << ", held-out top-k recall " << r.heldout->topk_recall << ", view accuracy "
+        << r.heldout->view_accuracy;
+    say(s.str());
+  });
+  rep.heads_heldout = evaluate(rep.heads, held, topt.loss_weights());
+
+  // 4. Scores of every held-out frame, as the pruner computes them.
+  PrunerOptions popt;
+  popt.selection = o.selection;
+  Pruner<float> pruner(rep.heads, layout, popt);
+  rep.budget = pruner.output_size();
+  std::vector<Selection> scores;
+  std::vector<const Frame*> frames;
+  std::vector<double> head_times;
+  for (const Episode& e : rep.heldout)
+    for (const Frame& f : e.frames) {
+      const auto t0 = Clock::now();
+      scores.push_back(pruner.select(token_map(f.tokens)));
+      head_times.push_back(micros(Clock::now() - t0));
+      frames.push_back(&f);
+    }
+  rep.heads_p50_us = percentile(head_times, 0.5);
+  say("prune: scored " + std::to_string(frames.size()) + " held-out frames, K=" +
+      std::to_string(rep.budget) + " of N=" + std::to_string(layout.num_tokens()));
+
+  // 5. Every strategy on every held-out frame, same budget.
+  StrategyOptions sopt;
+  sopt.selection = o.selection;
+  sopt.seed = o.seed;
+  sopt.token_dim = D;
+  const std::vector<std::string> names = o.strategies.empty() ? strategy_names() : o.strategies;
+  for (const std::string& name : names) {
+    auto s = make_strategy(name, layout, sopt);
+    StrategyResult r = s->make_result();
+    Counts c;
+    std::vector<double> times;
+    for (std::size_t i = 0; i < frames.size(); ++i) {
+      const Frame& f = *frames[i];
+      // External scores for topk_external: the tokens' L2 norms, a stand-in for the
+      // attention scores a runtime would pass.
+      std::vector<float> norms(std::size_t(layout.num_tokens()));
+      for (Index g = 0; g < layout.num_tokens(); ++g)
+        norms[std::size_t(g)] = f.tokens.row(g).norm();
+      StrategyInputs in;
+      in.intra = scores[i].intra;
+      in.inter = scores[i].inter;
+      in.tokens = token_map(f.tokens);
+      in.external = norms;
+      for (Index t = 0; t < o.timing_repeats; ++t) {
+        const auto t0 = Clock::now();
+        s->run(in, r);
+        times.push_back(micros(Clock::now() - t0));
+      }
+      if (r.kind == OutputKind::pooled_rows)
+        score_pooled(layout, f, r, c);
+      else
+        score_indices(layout, f, r, c);
+    }
+    QualityRow row;
+    row.strategy = name;
+    row.label = paper_label(name);
+    row.recall = c.relevant > 0 ? c.relevant_kept / c.relevant : 1.0;
+    row.camera_share = c.kept > 0 ? c.kept_important / c.kept : 0.0;
+    row.mean_k = c.outputs / double(frames.size());
+    row.adaptive = s->adaptive_size();
+    row.pooled = s->output_kind() == OutputKind::pooled_rows;
+    row.p50_us = percentile(times, 0.5);
+    row.p99_us = percentile(times, 0.99);
+    rep.rows.push_back(row);
+  }
+  say("strategies: " + std::to_string(rep.rows.size()) + " compared on the held-out frames");
+  return rep;
+}
+
+std::string quality_markdown(const QualityReport& r) {
+  std::ostringstream s;
+  s.setf(std::ios::fixed);
+  s << "| strategy | name | task-relevant recall | kept from cameras that matter | K | time per "
+       "call (us, p50) |\n"
+    << "|---|---|---:|---:|---:|---:|\n";
+  for (const QualityRow& row : r.rows) {
+    s.precision(3);
+    s << "| " << row.label << " | `" << row.strategy << "` | " << row.recall << " | "
+      << row.camera_share << " | ";
+    s.precision(row.adaptive ? 1 : 0);
+    s << row.mean_k << (row.adaptive ? " (adaptive)" : "") << (row.pooled ? " pooled" : "")
+      << " | ";
+    s.precision(1);
+    s << row.p50_us << " |\n";
+  }
+  return s.str();
+}
+
+std::string quality_json(const QualityReport& r) {
+  nlohmann::json j;
+  j["seed"] = r.options.seed;
+  j["views"] = r.train.front().num_views();
+  j["tokens"] = r.train.front().layout.num_tokens();
+  j["token_dim"] = r.options.scene.token_dim;
+  j["K"] = r.budget;
+  j["train_episodes"] = r.train.size();
+  j["heldout_episodes"] = r.heldout.size();
+  j["annotation_agreement"] = r.annotation_agreement;
+  j["heads_heldout"] = {{"token_recall", r.heads_heldout.token_recall},
+                        {"token_precision", r.heads_heldout.token_precision},
+                        {"topk_recall", r.heads_heldout.topk_recall},
+                        {"view_accuracy", r.heads_heldout.view_accuracy},
+                        {"aux_loss", r.heads_heldout.aux_loss}};
+  j["heads_select_p50_us"] = r.heads_p50_us;
+  j["epochs"] = nlohmann::json::array();
+  for (const EpochReport& e : r.epochs)
+    j["epochs"].push_back({{"epoch", e.epoch}, {"train_loss", e.train_loss}});
+  j["rows"] = nlohmann::json::array();
+  for (const QualityRow& row : r.rows)
+    j["rows"].push_back({{"strategy", row.strategy},
+                         {"label", row.label},
+                         {"recall", row.recall},
+                         {"camera_share", row.camera_share},
+                         {"K", row.mean_k},
+                         {"adaptive", row.adaptive},
+                         {"pooled", row.pooled},
+                         {"p50_us", row.p50_us},
+                         {"p99_us", row.p99_us}});
+  return j.dump(2);
+}
+
+}  // namespace bfa

@@ -1,0 +1,21 @@
+# libFuzzer harnesses (BFA_BUILD_FUZZ=ON). Needs clang with libFuzzer (Debian: clang,
+# libclang-rt-14-dev); scripts/fuzz.sh configures, builds and runs them.
+if(NOT CMAKE_CXX_COMPILER_ID MATCHES "Clang")
+  message(FATAL_ERROR "BFA_BUILD_FUZZ needs clang (libFuzzer): configure with "
+                      "-DCMAKE_CXX_COMPILER=clang++, or run scripts/fuzz.sh")
+endif()
+
+set(BFA_FUZZ_FLAGS
+  -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer -g)
+
+# The harness compiles the reader's source itself rather than linking bfa::bfa, so the
+# code under test (and the nlohmann parser it inlines) carries coverage instrumentation
+# and sanitizers whatever flags the library is built with.
+add_executable(fuzz_safetensors
+  fuzz_safetensors.cpp
+  ${PROJECT_SOURCE_DIR}/src/io/safetensors.cpp)
+target_include_directories(fuzz_safetensors PRIVATE ${PROJECT_SOURCE_DIR}/include)
+target_link_libraries(fuzz_safetensors PRIVATE
+  Eigen3::Eigen nlohmann_json::nlohmann_json bfa_project_options)
+target_compile_options(fuzz_safetensors PRIVATE ${BFA_FUZZ_FLAGS})
+target_link_options(fuzz_safetensors PRIVATE ${BFA_FUZZ_FLAGS})
