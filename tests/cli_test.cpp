@@ -1,53 +1,18 @@
 // Runs the `bfa` executable as a user would and checks SPEC §10: JSON on stdout, exit 0;
 // one line on stderr and exit 2 for usage errors, 1 for everything else.
 #include <gtest/gtest.h>
-#include <sys/wait.h>
 
-#include <array>
-#include <cstdio>
-#include <cstdlib>
-#include <filesystem>
-#include <fstream>
 #include <nlohmann/json.hpp>
 #include <random>
-#include <sstream>
 
 #include "bfa/io/tokens.hpp"
 #include "bfa/io/weights.hpp"
 #include "bfa/pruner.hpp"
+#include "cli_util.hpp"
 #include "oracle.hpp"
 
 namespace bfa {
 namespace {
-
-struct CliRun {
-  int status = -1;
-  std::string out, err;
-};
-
-std::string tmp(const std::string& name) {
-  const char* dir = std::getenv("BFA_TEST_TMP");
-  std::filesystem::path p = dir ? dir : ::testing::TempDir();
-  std::filesystem::create_directories(p);
-  return (p / name).string();
-}
-
-CliRun bfa_cli(const std::string& args) {
-  const std::string err_path = tmp("cli_stderr.txt");
-  const std::string cmd = std::string(BFA_CLI_PATH) + " " + args + " 2>" + err_path;
-  CliRun r;
-  FILE* p = popen(cmd.c_str(), "r");
-  std::array<char, 4096> buf;
-  std::size_t n;
-  while ((n = std::fread(buf.data(), 1, buf.size(), p)) > 0) r.out.append(buf.data(), n);
-  const int st = pclose(p);
-  r.status = WIFEXITED(st) ? WEXITSTATUS(st) : -1;
-  std::ifstream e(err_path);
-  std::stringstream ss;
-  ss << e.rdbuf();
-  r.err = ss.str();
-  return r;
-}
 
 std::string fixture(const std::string& name) {
   return std::string(BFA_TEST_DATA_DIR) + "/torch/" + name;
@@ -128,6 +93,34 @@ TEST(Cli, ErrorsAreOneLineWithExitTwoForUsageAndOneOtherwise) {
   EXPECT_EQ(r.status, 1);
   one_line(r);
   EXPECT_NE(r.err.find("beta=1 is outside [0, 1)"), std::string::npos) << r.err;
+}
+
+TEST(Cli, StrategiesRunByName) {
+  const std::string heads = fixture("heads_gelu.safetensors"),
+                    tokens = fixture("tokens_gelu.safetensors");
+  CliRun r = bfa_cli("prune --strategy flat --weights " + heads + " --tokens " + tokens);
+  ASSERT_EQ(r.status, 0) << r.err;
+  auto j = nlohmann::json::parse(r.out);
+  EXPECT_EQ(j["strategy"], "flat");
+  EXPECT_EQ(j["K"].get<int>(), 17);  // the same budget as bfapp
+  r = bfa_cli("prune --strategy pool --weights " + heads + " --tokens " + tokens);
+  ASSERT_EQ(r.status, 0) << r.err;
+  j = nlohmann::json::parse(r.out);
+  EXPECT_EQ(j["output"], "pooled_rows");
+  EXPECT_TRUE(j["kept"].empty());
+  EXPECT_LE(j["K"].get<int>(), 17);
+  r = bfa_cli("prune --strategy adaptive_ratio --weights " + heads + " --tokens " + tokens);
+  ASSERT_EQ(r.status, 0) << r.err;
+  EXPECT_TRUE(nlohmann::json::parse(r.out)["adaptive"].get<bool>());
+  // Selection from scores alone cannot run a strategy that reads tokens: a usage error.
+  const ViewLayout layout{{2, 2}};
+  const std::vector<float> intra{0.1f, 0.9f, 0.4f, 0.6f}, inter{1.0f};
+  io::save_scores(tmp("s4.safetensors"), layout, intra.data(), inter.data());
+  r = bfa_cli("select --strategy dart --scores " + tmp("s4.safetensors"));
+  EXPECT_EQ(r.status, 2);
+  EXPECT_NE(r.err.find("reads token rows"), std::string::npos) << r.err;
+  r = bfa_cli("select --strategy nope --scores " + tmp("s4.safetensors"));
+  EXPECT_EQ(r.status, 2);
 }
 
 TEST(Cli, HelpAndInspect) {

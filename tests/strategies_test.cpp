@@ -2,8 +2,7 @@
 // explicit loops, exact integer arithmetic where the rule allows), hand-worked cases,
 // properties shared by all, determinism of `random`, and allocation-free runs.
 //
-// Allocation counting follows tests/alloc_test.cpp: the C allocator is interposed in a
-// plain build; under AddressSanitizer its allocation hooks are used.
+// Allocation counting: tests/alloc_counter.hpp.
 
 #include "bfa/strategies.hpp"
 
@@ -22,71 +21,7 @@
 
 #include "oracle.hpp"
 
-#if defined(__SANITIZE_ADDRESS__)
-#define BFA_STRAT_ASAN_HOOKS 1
-#elif defined(__has_feature)
-#if __has_feature(address_sanitizer)
-#define BFA_STRAT_ASAN_HOOKS 1
-#endif
-#endif
-
-namespace {
-std::atomic<long> g_allocations{0};
-std::atomic<bool> g_counting{false};
-inline void note() {
-  if (g_counting.load(std::memory_order_relaxed)) g_allocations.fetch_add(1);
-}
-}  // namespace
-
-#ifdef BFA_STRAT_ASAN_HOOKS
-// GCC ships the sanitizer runtimes without this header; the declaration is all we need.
-#if __has_include(<sanitizer/allocator_interface.h>)
-#include <sanitizer/allocator_interface.h>
-#else
-extern "C" int __sanitizer_install_malloc_and_free_hooks(void (*malloc_hook)(const volatile void*,
-                                                                             std::size_t),
-                                                         void (*free_hook)(const volatile void*));
-#endif
-namespace {
-void on_malloc(const volatile void*, std::size_t) {
-  note();
-}
-void on_free(const volatile void*) {}
-const int g_hooks = __sanitizer_install_malloc_and_free_hooks(on_malloc, on_free);
-}  // namespace
-#else
-extern "C" {
-void* __libc_malloc(std::size_t);
-void* __libc_calloc(std::size_t, std::size_t);
-void* __libc_realloc(void*, std::size_t);
-void* __libc_memalign(std::size_t, std::size_t);
-void* malloc(std::size_t n) {
-  note();
-  return __libc_malloc(n);
-}
-void* calloc(std::size_t n, std::size_t s) {
-  note();
-  return __libc_calloc(n, s);
-}
-void* realloc(void* p, std::size_t n) {
-  note();
-  return __libc_realloc(p, n);
-}
-void* memalign(std::size_t a, std::size_t n) {
-  note();
-  return __libc_memalign(a, n);
-}
-void* aligned_alloc(std::size_t a, std::size_t n) {
-  note();
-  return __libc_memalign(a, n);
-}
-int posix_memalign(void** p, std::size_t a, std::size_t n) {
-  note();
-  *p = __libc_memalign(a, n);
-  return *p ? 0 : 12;  // ENOMEM
-}
-}
-#endif
+#include "alloc_counter.hpp"
 
 namespace bfa {
 namespace {
@@ -94,14 +29,7 @@ namespace {
 constexpr double kNan = std::numeric_limits<double>::quiet_NaN();
 constexpr double kInf = std::numeric_limits<double>::infinity();
 
-template <class F>
-long allocations_in(F&& f) {
-  g_allocations = 0;
-  g_counting = true;
-  f();
-  g_counting = false;
-  return g_allocations.load();
-}
+using testing::allocations_in;
 
 std::vector<float> to_float(const std::vector<double>& x) {
   return std::vector<float>(x.begin(), x.end());

@@ -1,13 +1,23 @@
 #pragma once
 /// @file bfa.hpp
-/// Umbrella header: includes the public headers, nothing else.
+/// Umbrella header: includes the public headers, nothing else. The hot path needs only
+/// pruner.hpp (or selection.hpp for selection from scores alone).
 
+#include "bfa/annotate.hpp"
 #include "bfa/error.hpp"
 #include "bfa/heads.hpp"
+#include "bfa/io/safetensors.hpp"
+#include "bfa/io/tokens.hpp"
+#include "bfa/io/weights.hpp"
 #include "bfa/layout.hpp"
 #include "bfa/mlp.hpp"
 #include "bfa/pruner.hpp"
+#include "bfa/quality.hpp"
 #include "bfa/selection.hpp"
 #include "bfa/spatial_weighting.hpp"
+#include "bfa/strategies.hpp"
+#include "bfa/synthetic.hpp"
 #include "bfa/tensor.hpp"
+#include "bfa/train.hpp"
 #include "bfa/version.hpp"
+#include "bfa/viz.hpp"

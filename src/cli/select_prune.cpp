@@ -7,6 +7,7 @@
 #include "bfa/io/tokens.hpp"
 #include "bfa/io/weights.hpp"
 #include "bfa/pruner.hpp"
+#include "bfa/strategies.hpp"
 #include "commands.hpp"
 
 namespace bfa::cli {
@@ -53,9 +54,13 @@ void add_selection_options(CLI::App& cmd, SelectionArgs& a) {
       ->check(CLI::IsMember({"minmax", "max", "none"}))
       ->capture_default_str();
   cmd.add_flag("--no-saw", a.no_saw, "turn spatial adaptive weighting off (R = S_intra)");
-  cmd.add_option("--strategy", a.strategy, "selection strategy")
-      ->check(CLI::IsMember({"bfapp"}))
+  cmd.add_option("--strategy", a.strategy,
+                 "selection strategy: bfapp (BFA++), or a baseline/ablation of "
+                 "docs/strategies.md; all keep the same K except adaptive_ratio (adaptive) "
+                 "and pool (pooled rows)")
+      ->check(CLI::IsMember(strategy_names()))
       ->capture_default_str();
+  cmd.add_option("--seed", a.seed, "seed of the random strategy")->capture_default_str();
   cmd.add_flag("--strict", a.strict, "non-finite scores are an error instead of being set to 0");
 }
 
@@ -103,6 +108,52 @@ nlohmann::json selection_json(const ViewLayout& layout, const BasicSelection<S>&
   return j;
 }
 
+// A baseline or ablation strategy's result: the fields of a selection where they apply,
+// plus what kind of output it is.
+nlohmann::json strategy_json(const ViewLayout& layout, const std::string& name,
+                             const StrategyResult& r) {
+  nlohmann::json j;
+  j["strategy"] = name;
+  j["output"] = to_string(r.kind);
+  j["adaptive"] = r.adaptive_size;
+  j["K"] = r.size();
+  j["kept"] = r.kept;
+  j["kept_per_view"] = r.kept_per_view;
+  if (r.kind == OutputKind::pooled_rows) {
+    nlohmann::json grids = nlohmann::json::array();
+    for (const Grid& g : r.pooled_grids) grids.push_back({g.rows, g.cols});
+    j["pooled_grids"] = grids;
+  }
+  if (!r.inter.empty()) j["inter"] = r.inter;
+  if (!r.refined.empty()) j["refined"] = per_view(layout, r.refined);
+  j["replaced_nonfinite"] = r.replaced_nonfinite;
+  return j;
+}
+
+// Runs a strategy other than bfapp on scores (and tokens, where it reads them).
+StrategyResult run_strategy(const SelectionArgs& a, const SelectionOptions& o,
+                            const ViewLayout& layout, const std::vector<float>& intra,
+                            const std::vector<float>& inter, const RowMatrixXf* tokens,
+                            const std::vector<float>* external) {
+  StrategyOptions so;
+  so.selection = o;
+  so.seed = a.seed;
+  auto s = make_strategy(a.strategy, layout, so);
+  if (s->needs().tokens && !tokens)
+    throw UsageError("strategy '" + a.strategy +
+                     "' reads token rows: run it with bfa prune, not bfa select");
+  if (s->needs().external && !external)
+    throw UsageError("strategy '" + a.strategy +
+                     "' ranks external scores: give them as external.{v} [H_v, W_v] tensors in "
+                     "the scores file of bfa select");
+  StrategyInputs in;
+  in.intra = intra;
+  in.inter = inter;
+  if (tokens) in.tokens = token_map(*tokens);
+  if (external) in.external = *external;
+  return s->run(in);
+}
+
 }  // namespace
 
 void add_select(CLI::App& root) {
@@ -115,6 +166,23 @@ void add_select(CLI::App& root) {
   cmd->add_option("--scores", *scores, "scores file (safetensors)")->required();
   add_selection_options(*cmd, *args);
   cmd->callback([args, scores] {
+    if (args->strategy != "bfapp") {
+      const io::SafetensorsFile file = io::SafetensorsFile::load(*scores);
+      const io::ScoreFile<float> f = io::load_scores<float>(file);
+      std::vector<float> external;
+      for (Index v = 0; file.find("external." + std::to_string(v)); ++v) {
+        const RowMatrixXf e = file.matrix<float>("external." + std::to_string(v));
+        external.insert(external.end(), e.data(), e.data() + e.size());
+      }
+      if (!external.empty() && Index(external.size()) != f.layout.num_tokens())
+        throw FormatError(*scores + ": external.{v} hold " + std::to_string(external.size()) +
+                          " scores but intra.{v} hold N=" + std::to_string(f.layout.num_tokens()));
+      const StrategyResult r =
+          run_strategy(*args, to_options(*args, f.layout.num_views()), f.layout, f.intra, f.inter,
+                       nullptr, external.empty() ? nullptr : &external);
+      print_json(strategy_json(f.layout, args->strategy, r));
+      return;
+    }
     const io::ScoreFile<double> f = io::load_scores<double>(*scores);
     Selector<double> selector(f.layout, to_options(*args, f.layout.num_views()));
     const BasicSelection<double> s = selector.select(f.intra.data(), f.inter.data());
@@ -149,6 +217,32 @@ void add_prune(CLI::App& root) {
     PrunerOptions o;
     o.selection = to_options(*args, t.layout.num_views());
     Pruner<double> pruner(std::move(heads), t.layout, o);
+    if (args->strategy != "bfapp") {
+      // The heads' scores, then the strategy on them (and on the tokens, where it reads
+      // them), in float as the strategies compute.
+      const BasicSelection<double>& sc = t.cls.size() > 0
+                                             ? pruner.select(token_map(t.tokens), token_map(t.cls))
+                                             : pruner.select(token_map(t.tokens));
+      const std::vector<float> intra(sc.intra.begin(), sc.intra.end());
+      const std::vector<float> inter(sc.inter.begin(), sc.inter.end());
+      const RowMatrixXf tf = t.tokens.cast<float>();
+      const StrategyResult r =
+          run_strategy(*args, o.selection, t.layout, intra, inter, &tf, nullptr);
+      nlohmann::json j = strategy_json(t.layout, args->strategy, r);
+      j["intra"] = per_view(t.layout, intra);
+      if (!output->empty()) {
+        RowMatrixXf rows = r.pooled;
+        if (r.kind == OutputKind::indices) {
+          rows.resize(Index(r.kept.size()), tf.cols());
+          for (std::size_t i = 0; i < r.kept.size(); ++i) rows.row(Index(i)) = tf.row(r.kept[i]);
+        }
+        io::SafetensorsWriter w;
+        w.add_matrix("pruned", rows.data(), {rows.rows(), rows.cols()});
+        w.write(*output);
+      }
+      print_json(j);
+      return;
+    }
     RowMatrixXd pruned(pruner.output_size(), t.tokens.cols());
     const BasicSelection<double>& s =
         t.cls.size() > 0

@@ -33,8 +33,13 @@
 static_assert(__BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__,
               "bfa's safetensors reader assumes a little-endian host");
 
+#include "messages.hpp"
+
 namespace bfa::io {
 namespace {
+
+using messages::shape_text;
+using messages::shown;
 
 constexpr std::uint64_t kInt64Max =
     static_cast<std::uint64_t>(std::numeric_limits<std::int64_t>::max());
@@ -64,43 +69,6 @@ bool is_standard_dtype(std::string_view s) {
       "BOOL", "U8",      "I8",      "I16",     "U16",     "I32",     "U32", "I64",
       "U64",  "F8_E4M3", "F8_E5M2", "F8_E8M0", "F6_E2M3", "F6_E3M2", "F4",  "C64"};
   return std::any_of(std::begin(kNames), std::end(kNames), [s](const char* n) { return s == n; });
-}
-
-/// `s` made fit for a one-line message: control characters escaped as \xNN and, past
-/// `max` bytes, cut at a character boundary (names come from the file and may be huge).
-std::string shown(std::string_view s, std::size_t max = 160) {
-  std::string out;
-  std::size_t i = 0;
-  for (; i < s.size() && out.size() < max; ++i) {
-    const auto c = static_cast<unsigned char>(s[i]);
-    if (c < 0x20 || c == 0x7f) {
-      static constexpr char kDigits[] = "0123456789abcdef";
-      out += "\\x";
-      out += kDigits[c >> 4];
-      out += kDigits[c & 15];
-    } else {
-      out += static_cast<char>(c);
-    }
-  }
-  if (i < s.size()) {
-    // Drop a multi-byte character the cut may have split (and, simply, the one before).
-    while (!out.empty() && (static_cast<unsigned char>(out.back()) & 0xC0) == 0x80) out.pop_back();
-    if (!out.empty() && static_cast<unsigned char>(out.back()) >= 0xC0) out.pop_back();
-    out += "... (" + std::to_string(s.size()) + " bytes)";
-  }
-  return out;
-}
-
-template <class Int>
-std::string shape_text(const std::vector<Int>& shape) {
-  constexpr std::size_t kMaxShown = 8;
-  std::string out = "[";
-  for (std::size_t i = 0; i < shape.size() && i < kMaxShown; ++i) {
-    if (i) out += ", ";
-    out += std::to_string(shape[i]);
-  }
-  if (shape.size() > kMaxShown) out += ", ... (" + std::to_string(shape.size()) + " extents)";
-  return out + "]";
 }
 
 /// Offset of the first byte that does not belong to well-formed UTF-8 (RFC 3629: no

@@ -2,17 +2,17 @@
 
 #include <string>
 
+#include "messages.hpp"
+
 namespace bfa::io {
 namespace {
 
 [[noreturn]] void fail(const SafetensorsFile& f, const std::string& what) {
-  detail::fail<FormatError>(f.name() + ": " + what);
+  messages::fail_in(f.name(), what);
 }
 
 std::string shape_str(const std::vector<std::int64_t>& s) {
-  std::string out = "[";
-  for (std::size_t i = 0; i < s.size(); ++i) out += (i ? ", " : "") + std::to_string(s[i]);
-  return out + "]";
+  return messages::shape_text(s);
 }
 
 // Counts the consecutive `prefix.0`, `prefix.1`, … tensors.

@@ -6,17 +6,17 @@
 #include <map>
 #include <string_view>
 
+#include "messages.hpp"
+
 namespace bfa::io {
 namespace {
 
 [[noreturn]] void fail(const SafetensorsFile& f, const std::string& what) {
-  detail::fail<FormatError>(f.name() + ": " + what);
+  messages::fail_in(f.name(), what);
 }
 
 std::string shape_str(const std::vector<std::int64_t>& s) {
-  std::string out = "[";
-  for (std::size_t i = 0; i < s.size(); ++i) out += (i ? ", " : "") + std::to_string(s[i]);
-  return out + "]";
+  return messages::shape_text(s);
 }
 
 struct LayerNames {
@@ -39,7 +39,7 @@ std::map<long, LayerNames> collect(const SafetensorsFile& f, std::string_view pr
     long k = -1;
     const auto [end, ec] = std::from_chars(index.data(), index.data() + index.size(), k);
     if (index.empty() || ec != std::errc() || end != index.data() + index.size() || k < 0)
-      fail(f, "tensor '" + t.name + "' is not of the form " + std::string(prefix) +
+      fail(f, "tensor '" + messages::shown(t.name) + "' is not of the form " + std::string(prefix) +
                   ".{k}.weight or " + std::string(prefix) + ".{k}.bias with k a layer index");
     LayerNames& l = layers[k];
     if (field == "weight")
@@ -47,7 +47,7 @@ std::map<long, LayerNames> collect(const SafetensorsFile& f, std::string_view pr
     else if (field == "bias")
       l.bias = &t;
     else
-      fail(f, "tensor '" + t.name + "' is neither a weight nor a bias of layer " +
+      fail(f, "tensor '" + messages::shown(t.name) + "' is neither a weight nor a bias of layer " +
                   std::string(prefix) + "." + std::to_string(k));
   }
   return layers;
@@ -67,28 +67,29 @@ Mlp<Scalar> read_mlp(const SafetensorsFile& f, std::string_view prefix, Activati
     if (!names.weight) fail(f, "has " + base + ".bias but no " + base + ".weight");
     const TensorInfo& w = *names.weight;
     if (w.shape.size() != 2)
-      fail(f, "tensor '" + w.name + "' has shape " + shape_str(w.shape) +
+      fail(f, "tensor '" + messages::shown(w.name) + "' has shape " + shape_str(w.shape) +
                   " but a Linear weight must be 2-D [out, in]");
     const Index rows = Index(w.shape[0]), cols = Index(w.shape[1]);
     if (rows < 1 || cols < 1)
-      fail(f, "tensor '" + w.name + "' has shape " + shape_str(w.shape) +
+      fail(f, "tensor '" + messages::shown(w.name) + "' has shape " + shape_str(w.shape) +
                   " but both extents must be >= 1");
     if (prev_out >= 0 && cols != prev_out)
-      fail(f, "tensor '" + w.name + "' has shape " + shape_str(w.shape) + " but " + prev_name +
-                  " has " + std::to_string(prev_out) + " outputs, so it must be [" +
+      fail(f, "tensor '" + messages::shown(w.name) + "' has shape " + shape_str(w.shape) + " but " +
+                  prev_name + " has " + std::to_string(prev_out) + " outputs, so it must be [" +
                   std::to_string(rows) + ", " + std::to_string(prev_out) + "]");
     Linear<Scalar> l;
     l.weight = f.matrix<Scalar>(w.name);
     if (names.bias) {
       const TensorInfo& b = *names.bias;
       if (b.shape.size() != 1 || b.shape[0] != w.shape[0])
-        fail(f, "tensor '" + b.name + "' has shape " + shape_str(b.shape) + " but must be [" +
-                    std::to_string(rows) + "] (the out of " + w.name + ")");
+        fail(f, "tensor '" + messages::shown(b.name) + "' has shape " + shape_str(b.shape) +
+                    " but must be [" + std::to_string(rows) + "] (the out of " + w.name + ")");
       l.bias = f.matrix<Scalar>(b.name).col(0);
     } else {
       l.bias = VectorX<Scalar>::Zero(rows);
     }
-    if (!l.weight.allFinite()) fail(f, "tensor '" + w.name + "' holds a NaN or Inf");
+    if (!l.weight.allFinite())
+      fail(f, "tensor '" + messages::shown(w.name) + "' holds a NaN or Inf");
     if (!l.bias.allFinite()) fail(f, "tensor '" + base + ".bias' holds a NaN or Inf");
     prev_out = rows;
     prev_name = w.name;
