@@ -3,7 +3,7 @@ if(NOT TARGET CLI11::CLI11)
 endif()
 
 add_executable(bfa_cli main.cpp select_prune.cpp
-                       demo.cpp)
+                       annotate_train.cpp episode_files.cpp viz_cmd.cpp demo.cpp)
 set_target_properties(bfa_cli PROPERTIES OUTPUT_NAME bfa)
 target_link_libraries(bfa_cli PRIVATE bfa::bfa CLI11::CLI11 nlohmann_json::nlohmann_json
                                       bfa_project_options)

@@ -42,6 +42,12 @@ void print_json(const nlohmann::json& j);
 void add_select(CLI::App& root);
 void add_prune(CLI::App& root);
 void add_inspect(CLI::App& root);
+/// `bfa annotate`: box and phase files -> labels file (annotate_train.cpp).
+void add_annotate(CLI::App& root);
+/// `bfa train`: features + labels -> heads file (annotate_train.cpp).
+void add_train(CLI::App& root);
+/// `bfa viz heatmap|overlay|select|timeline`: PNG pictures (viz_cmd.cpp).
+void add_viz(CLI::App& root);
 void add_demo(CLI::App& root);
 
 }  // namespace bfa::cli

@@ -30,6 +30,9 @@ int main(int argc, char** argv) {
   bfa::cli::add_select(app);
   bfa::cli::add_prune(app);
   bfa::cli::add_inspect(app);
+  bfa::cli::add_annotate(app);
+  bfa::cli::add_train(app);
+  bfa::cli::add_viz(app);
   bfa::cli::add_demo(app);
   try {
     app.parse(argc, argv);
