@@ -2,6 +2,7 @@
 
 #include <gtest/gtest.h>
 
+#include <cmath>
 #include <random>
 
 #include "oracle.hpp"
@@ -67,6 +68,37 @@ TEST(SpatialWeighting, MatchesDoubleSumOnRandomGrids) {
     const auto got = refine(layout, s, {true, eps, Normalization::none});
     for (std::size_t i = 0; i < s.size(); ++i)
       EXPECT_NEAR(got[i], want[i], 1e-12 * std::abs(want[i])) << "trial " << trial << " i " << i;
+  }
+}
+
+TEST(SpatialWeighting, SumsInRasterOrderBitForBit) {
+  // docs/semantics.md: R[n] is summed from 0 over the sources in ascending raster order.
+  // The blocked kernel must give those bits exactly (and so the exact ties of symmetric
+  // inputs), at grids wider than one packet row and with a partial last packet. The
+  // reference multiplies by the same precomputed 1/(d + eps) and fuses the multiply-add
+  // exactly when the library's vector code does (EIGEN_VECTORIZE_FMA).
+  std::mt19937_64 rng(5);
+  for (int trial = 0; trial < 40; ++trial) {
+    const Grid g{1 + Index(rng() % 40), 1 + Index(rng() % 40)};
+    const ViewLayout layout{g};
+    const double eps = trial % 3 ? 0.01 : 0.37;
+    auto s = oracle::uniform(rng, std::size_t(g.size()));
+    if (trial % 4 == 1)
+      for (double& x : s) x = double(rng() % 3) / 2.0;  // many equal scores
+    const auto got = refine(layout, s, {true, eps, Normalization::none});
+    for (Index n = 0; n < g.size(); ++n) {
+      double acc = 0.0;
+      for (Index i = 0; i < g.size(); ++i) {
+        const double dr = double(n / g.cols - i / g.cols), dc = double(n % g.cols - i % g.cols);
+        const double k = 1.0 / (std::sqrt(dr * dr + dc * dc) + eps);
+#ifdef EIGEN_VECTORIZE_FMA
+        acc = std::fma(s[std::size_t(i)], k, acc);
+#else
+        acc = acc + s[std::size_t(i)] * k;
+#endif
+      }
+      ASSERT_EQ(got[std::size_t(n)], acc) << "grid " << g.rows << "x" << g.cols << " n " << n;
+    }
   }
 }
 

@@ -220,6 +220,11 @@ class Mlp {
   /// @param[out] y   rows x out_features, row-major, any row stride
   /// @param[in,out] ws  from make_workspace(m) with m >= rows; not shared between threads
   /// Allocation-free.
+  ///
+  /// A last layer with one output (the intra head's) is fused with the activation before
+  /// it: each block of hidden rows is activated and dotted with the last weight row while
+  /// it is in L1, instead of a second pass over the whole hidden matrix and a GEMM with a
+  /// one-column result.
   void forward(const Scalar* x, Index x_stride, Index rows, Scalar* y, Index y_stride,
                Workspace& ws) const noexcept {
     BFA_ASSERT(rows <= ws.max_rows_);
@@ -232,6 +237,19 @@ class Mlp {
       Scalar* out = last ? y : buf.data();
       const Index out_stride = last ? y_stride : buf.cols();
       RowMap<Scalar> o(out, rows, l.out_features(), Eigen::OuterStride<>(out_stride));
+      if (!last && k + 2 == layers_.size() && layers_[k + 1].out_features() == 1) {
+        // With a BLAS the GEMM overwrites and the bias joins the fused pass: one pass
+        // less over the hidden matrix.
+        constexpr bool kBiasLater = detail::LayerGemm<Scalar>::kAssignIsFree;
+        if constexpr (kBiasLater) {
+          ws.gemms_[k].assign(in, in_stride, rows, l.weight.data(), out, out_stride);
+        } else {
+          o.rowwise() = l.bias.transpose();  // the GEMM accumulates onto the bias
+          ws.gemms_[k].run(in, in_stride, rows, l.weight.data(), out, out_stride);
+        }
+        activate_and_dot(o, kBiasLater ? &l.bias : nullptr, layers_[k + 1], y, y_stride);
+        return;
+      }
       o.rowwise() = l.bias.transpose();  // the GEMM accumulates onto the bias
       ws.gemms_[k].run(in, in_stride, rows, l.weight.data(), out, out_stride);
       if (!last) {
@@ -263,6 +281,22 @@ class Mlp {
   }
 
  private:
+  // y[i] = b + w · act(h[i] + hidden_bias) for every row i of h: the last layer, with one
+  // output (hidden_bias: null when h already holds it).
+  void activate_and_dot(RowMap<Scalar>& h, const VectorX<Scalar>* hidden_bias,
+                        const Linear<Scalar>& l, Scalar* y, Index y_stride) const noexcept {
+    constexpr Index kBlock = 16;  // 16 rows of a 256-wide hidden layer: 16 KB
+    const auto w = l.weight.row(0);
+    const Scalar b = l.bias[0];
+    for (Index r0 = 0; r0 < h.rows(); r0 += kBlock) {
+      auto block = h.middleRows(r0, std::min(kBlock, h.rows() - r0));
+      if (hidden_bias != nullptr) block.rowwise() += hidden_bias->transpose();
+      auto a = block.array();
+      activate_inplace(activation_, a);
+      for (Index i = 0; i < block.rows(); ++i) y[(r0 + i) * y_stride] = b + block.row(i).dot(w);
+    }
+  }
+
   std::vector<Linear<Scalar>> layers_;
   Activation activation_ = Activation::gelu;
 };

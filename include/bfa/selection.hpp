@@ -10,6 +10,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <functional>
 #include <limits>
 #include <string>
 #include <vector>
@@ -87,8 +88,12 @@ class HierarchicalSelector {
     k_ = survivors_ - std::min(drop, survivors_);
     BFA_CHECK(k_ > 0, "the configuration keeps K=0 tokens (M=", survivors_,
               " local survivors, beta=", beta, "); lower alpha or beta");
-    order_.resize(std::size_t(layout.num_tokens()));
-    key_.resize(std::size_t(layout.num_tokens()));
+    const std::size_t n = std::size_t(layout.num_tokens());
+    key_.resize(n);
+    scratch_.resize(n);
+    survivor_.resize(n);
+    global_key_.resize(n);
+    survivor_end_.resize(std::size_t(V));
   }
 
   const ViewLayout& layout() const noexcept { return layout_; }
@@ -105,46 +110,88 @@ class HierarchicalSelector {
   /// @param[in]  inter          V values S_inter
   /// @param[out] kept           K global indices, ascending
   /// @param[out] kept_per_view  V counts
-  /// Allocation-free; O(N + K log K).
+  /// Allocation-free; O(N) on average.
+  ///
+  /// Each stage keeps the k best of n keys by (key desc, index asc) without sorting:
+  /// T, the k-th largest key, comes from a selection on a copy of the keys; then one pass
+  /// in ascending index order keeps every key > T and the first k − #{key > T} keys equal
+  /// to T. That is exactly the top k under the tie rule, and it comes out ascending.
   void select(const double* refined, const double* inter, Index* kept,
               Index* kept_per_view) noexcept {
-    // Local stage: the keep_v best of each view, by (Ŝ desc, index asc).
+    // Local stage: the keep_v best of each view, by (Ŝ desc, index asc); the survivors
+    // come out view by view, ascending, with their global key F = S_inter·Ŝ.
+    const Index V = layout_.num_views();
     Index m = 0;
-    for (Index v = 0; v < layout_.num_views(); ++v) {
+    for (Index v = 0; v < V; ++v) {
       const Index off = layout_.offset(v), n = layout_.view_size(v), keep = local_keep(v);
-      Index* first = order_.data() + m;
-      for (Index i = 0; i < n; ++i) {
-        first[i] = off + i;
-        key_[std::size_t(off + i)] = detail::rank_key(refined[off + i]);
+      const double* r = refined + off;
+      double* key = key_.data();
+      for (Index i = 0; i < n; ++i) key[i] = detail::rank_key(r[i]);
+      Index* out = survivor_.data() + m;
+      const Index got = keep_best(key, n, keep, off, out);
+      BFA_ASSERT(got == keep);
+      for (Index j = 0; j < got; ++j)
+        global_key_[std::size_t(m + j)] = detail::rank_key(inter[v] * refined[out[j]]);
+      m += got;
+      survivor_end_[std::size_t(v)] = m;
+    }
+    // Global stage over the M survivors, by (S_inter·Ŝ desc, index asc). The survivors
+    // are ascending, so a position among them orders as its global index does.
+    const double threshold = kth_largest(global_key_.data(), m, k_);
+    Index above = 0;
+    for (Index j = 0; j < m; ++j) above += global_key_[std::size_t(j)] > threshold;
+    Index equal_left = k_ - above, c = 0, begin = 0;
+    for (Index v = 0; v < V; ++v) {
+      const Index end = survivor_end_[std::size_t(v)];
+      Index count = 0;
+      for (Index j = begin; j < end; ++j) {
+        if (wins(global_key_[std::size_t(j)], threshold, equal_left)) {
+          kept[c++] = survivor_[std::size_t(j)];
+          ++count;
+        }
       }
-      top(first, n, keep);
-      m += keep;
+      kept_per_view[v] = count;
+      begin = end;
     }
-    // Global stage over the M survivors, by (S_inter·Ŝ desc, index asc).
-    for (Index j = 0; j < m; ++j) {
-      const Index g = order_[std::size_t(j)];
-      key_[std::size_t(g)] = detail::rank_key(inter[layout_.view_of(g)] * refined[g]);
-    }
-    top(order_.data(), m, k_);
-    std::copy(order_.begin(), order_.begin() + k_, kept);
-    std::sort(kept, kept + k_);
-    Index j = 0;
-    for (Index v = 0; v < layout_.num_views(); ++v) {
-      const Index end = layout_.offset(v) + layout_.view_size(v);
-      Index c = 0;
-      while (j < k_ && kept[j] < end) ++c, ++j;
-      kept_per_view[v] = c;
-    }
+    BFA_ASSERT(c == k_);
   }
 
  private:
-  // Moves the k best of first[0..n) (by key_, ties to the smaller index) to the front.
-  void top(Index* first, Index n, Index k) noexcept {
-    if (k <= 0 || k >= n) return;
-    const double* key = key_.data();
-    std::nth_element(first, first + k, first + n, [key](Index a, Index b) {
-      return key[a] > key[b] || (key[a] == key[b] && a < b);
-    });
+  // The k-th largest of key[0..n) (1 <= k <= n), from a selection on a copy.
+  double kth_largest(const double* key, Index n, Index k) noexcept {
+    double* tmp = scratch_.data();
+    std::copy(key, key + n, tmp);
+    if (k == n) return *std::min_element(tmp, tmp + n);
+    std::nth_element(tmp, tmp + (k - 1), tmp + n, std::greater<double>());
+    return tmp[k - 1];
+  }
+
+  // Writes the global indices (base + i) of the k best of key[0..n), ascending, to out;
+  // returns how many (k clamped to [0, n]).
+  Index keep_best(const double* key, Index n, Index k, Index base, Index* out) noexcept {
+    if (k <= 0) return 0;
+    if (k >= n) {
+      for (Index i = 0; i < n; ++i) out[i] = base + i;
+      return n;
+    }
+    const double threshold = kth_largest(key, n, k);
+    Index above = 0;
+    for (Index i = 0; i < n; ++i) above += key[i] > threshold;
+    Index equal_left = k - above, c = 0;
+    for (Index i = 0; i < n; ++i)
+      if (wins(key[i], threshold, equal_left)) out[c++] = base + i;
+    return c;
+  }
+
+  // In a pass in ascending index order: a key above the threshold is kept, and so are
+  // the first `equal_left` keys equal to it.
+  static bool wins(double key, double threshold, Index& equal_left) noexcept {
+    if (key > threshold) return true;
+    if (key == threshold && equal_left > 0) {
+      --equal_left;
+      return true;
+    }
+    return false;
   }
 
   ViewLayout layout_;
@@ -153,8 +200,11 @@ class HierarchicalSelector {
   std::vector<Index> keep_;
   Index survivors_ = 0;
   Index k_ = 0;
-  std::vector<Index> order_;
-  std::vector<double> key_;
+  std::vector<double> key_;          // one view's local keys
+  std::vector<double> scratch_;      // a copy of keys for the k-th largest
+  std::vector<Index> survivor_;      // the M local survivors, ascending
+  std::vector<double> global_key_;   // F of each survivor
+  std::vector<Index> survivor_end_;  // V ends of each view's survivors in survivor_
 };
 
 /// Options of the BFA++ selection from scores.

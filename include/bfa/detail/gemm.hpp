@@ -53,19 +53,47 @@ class LayerGemm {
     return rows_;
   }
 
+  /// True when `assign` costs no more than `run` (a BLAS GEMM with beta = 0 never reads
+  /// y); Eigen's kernel always accumulates, so its `assign` first zeroes y.
+#ifdef BFA_WITH_BLAS
+  static constexpr bool kAssignIsFree = true;
+#else
+  static constexpr bool kAssignIsFree = false;
+#endif
+
   /// y[rows, out] += x[rows, in] · w[out, in]ᵀ. `w` is row-major [out, in] with row
   /// stride `in` (torch.nn.Linear's layout); x and y are row-major with the given strides.
   void run(const Scalar* x, Index x_stride, Index rows, const Scalar* w, Scalar* y,
            Index y_stride) noexcept {
+    multiply(x, x_stride, rows, w, y, y_stride, Scalar(1));
+  }
+
+  /// y[rows, out] = x[rows, in] · w[out, in]ᵀ (y is only written).
+  void assign(const Scalar* x, Index x_stride, Index rows, const Scalar* w, Scalar* y,
+              Index y_stride) noexcept {
+#ifndef BFA_WITH_BLAS
+    RowMap<Scalar>(y, rows, out_, Eigen::OuterStride<>(y_stride)).setZero();
+#endif
+    multiply(x, x_stride, rows, w, y, y_stride, Scalar(0));
+  }
+
+ private:
+  // y = x · wᵀ + beta · y, beta 0 or 1 (Eigen's kernel always adds: `assign` zeroed y).
+  void multiply(const Scalar* x, Index x_stride, Index rows, const Scalar* w, Scalar* y,
+                Index y_stride, [[maybe_unused]] Scalar beta) noexcept {
     BFA_ASSERT(rows <= rows_);
     if (rows == 0) return;
+    if (rows == 1) {  // one input row (the inter head): a matrix-vector product
+      gemv(x, w, y, beta);
+      return;
+    }
 #ifdef BFA_WITH_BLAS
     if constexpr (std::is_same_v<Scalar, float>) {
       cblas_sgemm(CblasRowMajor, CblasNoTrans, CblasTrans, int(rows), int(out_), int(in_), 1.0f, x,
-                  int(x_stride), w, int(in_), 1.0f, y, int(y_stride));
+                  int(x_stride), w, int(in_), beta, y, int(y_stride));
     } else {
       cblas_dgemm(CblasRowMajor, CblasNoTrans, CblasTrans, int(rows), int(out_), int(in_), 1.0, x,
-                  int(x_stride), w, int(in_), 1.0, y, int(y_stride));
+                  int(x_stride), w, int(in_), beta, y, int(y_stride));
     }
 #else
     // Wᵀ read as a column-major [in, out] matrix with outer stride `in`: no transpose copy.
@@ -74,7 +102,24 @@ class LayerGemm {
 #endif
   }
 
- private:
+  // y[out] = w[out, in] · x[in] + beta · y: no packing, no allocation.
+  void gemv(const Scalar* x, const Scalar* w, Scalar* y,
+            [[maybe_unused]] Scalar beta) const noexcept {
+#ifdef BFA_WITH_BLAS
+    if constexpr (std::is_same_v<Scalar, float>) {
+      cblas_sgemv(CblasRowMajor, CblasNoTrans, int(out_), int(in_), 1.0f, w, int(in_), x, 1, beta,
+                  y, 1);
+    } else {
+      cblas_dgemv(CblasRowMajor, CblasNoTrans, int(out_), int(in_), 1.0, w, int(in_), x, 1, beta, y,
+                  1);
+    }
+#else
+    Eigen::Map<VectorX<Scalar>, Eigen::Unaligned> yv(y, out_);
+    yv.noalias() += Eigen::Map<const RowMatrixX<Scalar>, Eigen::Unaligned>(w, out_, in_) *
+                    Eigen::Map<const VectorX<Scalar>, Eigen::Unaligned>(x, in_);
+#endif
+  }
+
   Index rows_ = 0;
   Index out_ = 0;
   Index in_ = 0;

@@ -1,0 +1,50 @@
+// Entry point of bfa_bench: Google Benchmark's, plus the context a reader of the numbers
+// needs (GEMM backend, Eigen's instruction sets, the BLAS core and its thread count).
+#include <benchmark/benchmark.h>
+#include <dlfcn.h>
+
+#include <cstdlib>
+#include <string>
+
+#include <Eigen/Core>
+
+namespace {
+
+// OpenBLAS's own queries, found at run time so that no BLAS header is needed (and so that
+// an Eigen build, which links no BLAS, reports "none").
+std::string blas_core() {
+  using Name = char* (*)();
+  if (auto f = reinterpret_cast<Name>(dlsym(RTLD_DEFAULT, "openblas_get_corename"))) return f();
+  return "none";
+}
+
+void pin_blas_to_one_thread() {
+  // Single-thread numbers: OpenBLAS would otherwise start its own team inside each GEMM.
+  using SetThreads = void (*)(int);
+  if (auto f = reinterpret_cast<SetThreads>(dlsym(RTLD_DEFAULT, "openblas_set_num_threads"))) f(1);
+}
+
+std::string env_or(const char* name, const char* fallback) {
+  const char* v = std::getenv(name);
+  return v ? v : fallback;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  pin_blas_to_one_thread();
+#ifdef BFA_WITH_BLAS
+  benchmark::AddCustomContext("bfa_gemm", "cblas (BFA_WITH_BLAS)");
+#else
+  benchmark::AddCustomContext("bfa_gemm", "eigen");
+#endif
+  benchmark::AddCustomContext("eigen_simd", Eigen::SimdInstructionSetsInUse());
+  benchmark::AddCustomContext("blas_core", blas_core());
+  benchmark::AddCustomContext("OPENBLAS_CORETYPE", env_or("OPENBLAS_CORETYPE", "(unset)"));
+  benchmark::AddCustomContext("OPENBLAS_L2_SIZE", env_or("OPENBLAS_L2_SIZE", "(unset)"));
+  benchmark::Initialize(&argc, argv);
+  if (benchmark::ReportUnrecognizedArguments(argc, argv)) return 1;
+  benchmark::RunSpecifiedBenchmarks();
+  benchmark::Shutdown();
+  return 0;
+}
