@@ -16,7 +16,7 @@ option(BFA_BUILD_BENCH "Build the benchmarks (Google Benchmark)" OFF)
 option(BFA_BUILD_EXAMPLES "Build the examples" ${BFA_IS_TOP_LEVEL})
 option(BFA_BUILD_CLI "Build the bfa command-line tool" ${BFA_IS_TOP_LEVEL})
 option(BFA_INSTALL "Generate install rules" ${BFA_IS_TOP_LEVEL})
-option(BFA_NATIVE "Compile bfa's own benchmark and CLI targets with -O3 -march=native" OFF)
+option(BFA_NATIVE "Compile bfa and what links it with -O3 -march=native (opt-in)" OFF)
 option(BFA_WITH_BLAS "Run the head GEMMs through a CBLAS (OpenBLAS) instead of Eigen" OFF)
 option(BFA_BUILD_FUZZ "Build the libFuzzer harnesses (needs clang)" OFF)
 
@@ -66,7 +66,10 @@ add_library(bfa_project_options INTERFACE)
 target_compile_options(bfa_project_options INTERFACE
   $<$<CXX_COMPILER_ID:GNU,Clang>:-Wall -Wextra -Wpedantic>)
 if(BFA_NATIVE)
-  target_compile_options(bfa_project_options INTERFACE -O3 -march=native)
+  # Eigen's alignment follows the instruction set (64 bytes with AVX-512), so the library
+  # and everything that links it must be compiled alike: the flags are PUBLIC on bfa.
+  # Opt-in only; the default build uses the toolchain's baseline.
+  target_compile_options(bfa PUBLIC -O3 -march=native)
 endif()
 
 if(BFA_BUILD_CLI)

@@ -9,7 +9,7 @@ jobs="${BFA_JOBS:-$(nproc)}"
 
 scripts/install-deps.sh
 
-cmake -S . -B build/main -DCMAKE_BUILD_TYPE=Release -DBFA_NATIVE=ON -DBFA_BUILD_TESTS=OFF \
+cmake -S . -B build/main -DCMAKE_BUILD_TYPE=Release -DBFA_BUILD_TESTS=OFF \
   -DBFA_BUILD_EXAMPLES=OFF >/dev/null
 cmake --build build/main -j "$jobs" --target bfa_cli
 build/main/src/cli/bfa demo "$@"
