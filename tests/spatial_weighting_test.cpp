@@ -71,12 +71,27 @@ TEST(SpatialWeighting, MatchesDoubleSumOnRandomGrids) {
   }
 }
 
+// R[n] of one view as docs/semantics.md defines it: summed from 0 over the sources in
+// ascending raster order, with the same precomputed 1/(d + eps), the multiply-add fused
+// exactly when the library's vector code fuses it (EIGEN_VECTORIZE_FMA).
+double raster_sum(Grid g, const double* s, Index n, double eps) {
+  double acc = 0.0;
+  for (Index i = 0; i < g.size(); ++i) {
+    const double dr = double(n / g.cols - i / g.cols), dc = double(n % g.cols - i % g.cols);
+    const double k = 1.0 / (std::sqrt(dr * dr + dc * dc) + eps);
+#ifdef EIGEN_VECTORIZE_FMA
+    acc = std::fma(s[i], k, acc);
+#else
+    acc = acc + s[i] * k;
+#endif
+  }
+  return acc;
+}
+
 TEST(SpatialWeighting, SumsInRasterOrderBitForBit) {
-  // docs/semantics.md: R[n] is summed from 0 over the sources in ascending raster order.
-  // The blocked kernel must give those bits exactly (and so the exact ties of symmetric
-  // inputs), at grids wider than one packet row and with a partial last packet. The
-  // reference multiplies by the same precomputed 1/(d + eps) and fuses the multiply-add
-  // exactly when the library's vector code does (EIGEN_VECTORIZE_FMA).
+  // The tiled kernel must give the raster-order bits exactly (and so the exact ties of
+  // symmetric inputs): one view, at grids narrower and wider than a packet and with
+  // partial tiles at the right and bottom edges.
   std::mt19937_64 rng(5);
   for (int trial = 0; trial < 40; ++trial) {
     const Grid g{1 + Index(rng() % 40), 1 + Index(rng() % 40)};
@@ -86,18 +101,101 @@ TEST(SpatialWeighting, SumsInRasterOrderBitForBit) {
     if (trial % 4 == 1)
       for (double& x : s) x = double(rng() % 3) / 2.0;  // many equal scores
     const auto got = refine(layout, s, {true, eps, Normalization::none});
-    for (Index n = 0; n < g.size(); ++n) {
-      double acc = 0.0;
-      for (Index i = 0; i < g.size(); ++i) {
-        const double dr = double(n / g.cols - i / g.cols), dc = double(n % g.cols - i % g.cols);
-        const double k = 1.0 / (std::sqrt(dr * dr + dc * dc) + eps);
-#ifdef EIGEN_VECTORIZE_FMA
-        acc = std::fma(s[std::size_t(i)], k, acc);
-#else
-        acc = acc + s[std::size_t(i)] * k;
-#endif
+    for (Index n = 0; n < g.size(); ++n)
+      ASSERT_EQ(got[std::size_t(n)], raster_sum(g, s.data(), n, eps))
+          << "grid " << g.rows << "x" << g.cols << " n " << n;
+  }
+}
+
+TEST(SpatialWeighting, ViewsSharingAGridKeepTheirOwnBits) {
+  // Views on the same grid are weighed in one pass (up to 6 at a time, so 7 and 8 views
+  // take two passes); each view's R must still be its own raster-order sum, and views on
+  // other grids in between must not disturb the grouping.
+  std::mt19937_64 rng(17);
+  const Grid pool[] = {{16, 16}, {27, 27}, {5, 9}, {1, 7}, {12, 3}};
+  for (int trial = 0; trial < 24; ++trial) {
+    std::vector<Grid> grids;
+    const Index V = 1 + Index(rng() % 8);
+    for (Index v = 0; v < V; ++v) grids.push_back(pool[rng() % (trial % 3 == 0 ? 1 : 5)]);
+    const ViewLayout layout(grids);
+    auto s = oracle::uniform(rng, std::size_t(layout.num_tokens()));
+    if (trial % 4 == 1)
+      for (double& x : s) x = double(rng() % 3) / 2.0;
+    const auto got = refine(layout, s, {true, 0.01, Normalization::none});
+    for (Index v = 0; v < V; ++v) {
+      const Index off = layout.offset(v);
+      for (Index n = 0; n < layout.view_size(v); ++n)
+        ASSERT_EQ(got[std::size_t(off + n)], raster_sum(grids[std::size_t(v)], s.data() + off, n, 0.01))
+            << "trial " << trial << " view " << v << " of " << V << " n " << n;
+    }
+    // weigh() on one view gives the same bits as the grouped pass.
+    const SpatialWeighting op(layout, {true, 0.01, Normalization::none});
+    std::vector<double> one(std::size_t(layout.view_size(V - 1)));
+    op.weigh(V - 1, s.data() + layout.offset(V - 1), one.data());
+    for (std::size_t n = 0; n < one.size(); ++n)
+      ASSERT_EQ(one[n], got[std::size_t(layout.offset(V - 1)) + n]);
+  }
+}
+
+TEST(SpatialWeighting, ExactWeightsGiveTheBitsOfApply) {
+  // exact_weights recomputes single targets (Selector<float> uses it on the tokens whose
+  // rank the float pass leaves open): the bits must be those of the tiled double kernel,
+  // for 1 to 19 targets at once (blocks of 8, 4 and single chains), repeats included.
+  std::mt19937_64 rng(23);
+  for (int trial = 0; trial < 30; ++trial) {
+    const Grid g{1 + Index(rng() % 30), 1 + Index(rng() % 30)};
+    const ViewLayout layout({g, g, {3, 4}});
+    auto s = oracle::uniform(rng, std::size_t(layout.num_tokens()));
+    if (trial % 3 == 1)
+      for (double& x : s) x = double(rng() % 3) / 2.0 - 0.25;
+    const auto want = refine(layout, s, {true, 0.01, Normalization::none});
+    const SpatialWeighting op(layout, {true, 0.01, Normalization::none});
+    for (Index v = 0; v < layout.num_views(); ++v) {
+      const Index n = layout.view_size(v), count = 1 + Index(rng() % 19);
+      std::vector<Index> targets(static_cast<std::size_t>(count));
+      for (Index& t : targets) t = Index(rng() % std::uint64_t(n));
+      std::vector<double> got(targets.size());
+      op.exact_weights(v, s.data() + layout.offset(v), targets.data(), count, got.data());
+      for (Index j = 0; j < count; ++j)
+        ASSERT_EQ(got[std::size_t(j)], want[std::size_t(layout.offset(v) + targets[std::size_t(j)])])
+            << "trial " << trial << " view " << v << " target " << targets[std::size_t(j)];
+    }
+  }
+}
+
+TEST(SpatialWeighting, FloatPassStaysWithinItsBound) {
+  // weigh_float against the double R: within float_error_bound for every target, over
+  // scores in (0, 1), signed scores, huge and subnormal magnitudes, and a grid with one
+  // large score among zeros (the largest share of one term).
+  std::mt19937_64 rng(29);
+  std::uniform_real_distribution<double> unit(0.0, 1.0);
+  for (int trial = 0; trial < 40; ++trial) {
+    const Grid g{1 + Index(rng() % 36), 1 + Index(rng() % 36)};
+    const ViewLayout layout({g, g});
+    const double scale = trial % 5 == 3 ? 1e30 : trial % 5 == 4 ? 1e-41 : 1.0;
+    std::vector<float> sf(std::size_t(layout.num_tokens()));
+    for (std::size_t i = 0; i < sf.size(); ++i) {
+      double x = unit(rng);
+      if (trial % 5 == 1) x = 2.0 * x - 1.0;
+      if (trial % 5 == 2) x = i == sf.size() / 3 ? 1.0 : 0.0;
+      sf[i] = float(x * scale);
+    }
+    const std::vector<double> sd(sf.begin(), sf.end());
+    const SpatialWeighting op(layout, {true, 0.01, Normalization::none});
+    std::vector<double> rd(sd.size());
+    op.apply(sd.data(), rd.data());
+    std::vector<float> rf(sf.size());
+    op.weigh_float(sf.data(), rf.data());
+    for (Index v = 0; v < 2; ++v) {
+      const Index off = layout.offset(v), n = layout.view_size(v);
+      double max_abs = 0.0;
+      for (Index i = 0; i < n; ++i) max_abs = std::max(max_abs, std::abs(sd[std::size_t(off + i)]));
+      const double bound = op.float_error_bound(v, max_abs);
+      for (Index i = 0; i < n; ++i) {
+        const std::size_t g_i = std::size_t(off + i);
+        ASSERT_LE(std::abs(double(rf[g_i]) - rd[g_i]), bound)
+            << "trial " << trial << " grid " << g.rows << "x" << g.cols << " n " << i;
       }
-      ASSERT_EQ(got[std::size_t(n)], acc) << "grid " << g.rows << "x" << g.cols << " n " << n;
     }
   }
 }

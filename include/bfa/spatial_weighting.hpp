@@ -15,6 +15,7 @@
 #include <cmath>
 #include <cstdlib>
 #include <string_view>
+#include <type_traits>
 #include <vector>
 
 #include "bfa/error.hpp"
@@ -80,8 +81,8 @@ inline void normalize(Normalization mode, double* r, Index n) noexcept {
 }
 
 /// The SAW operator of one layout, with its grid-only kernels precomputed.
-/// @note Thread safety: const after construction; `weigh` and `apply` may run
-///       concurrently on different buffers.
+/// @note Thread safety: const after construction; every member may run concurrently on
+///       different buffers.
 class SpatialWeighting {
  public:
   SpatialWeighting() = default;
@@ -92,25 +93,14 @@ class SpatialWeighting {
     BFA_CHECK(std::isfinite(options.eps) && options.eps > 0.0, "SAW eps=", options.eps,
               " but must be finite and > 0");
     if (!options_.enabled) return;
-    // One kernel per distinct grid, H rows of 1/(sqrt(dr² + dc²) + ε) for dc from −(W−1)
-    // to W−1 (the kernel depends on the offset only), padded with zeros to the width a
-    // row of packets reads; H·(2W + packet) doubles, small enough to stay in L1.
-    view_table_.resize(std::size_t(layout.num_views()));
+    view_grid_.resize(std::size_t(layout.num_views()));
     for (Index v = 0; v < layout.num_views(); ++v) {
       const Grid g = layout.grid(v);
       std::size_t t = 0;
-      while (t < tables_.size() && tables_[t].grid != g) ++t;
-      if (t == tables_.size()) {
-        const Index w = g.cols, padded = (w + kLanes - 1) / kLanes * kLanes;
-        Table table{g, padded + w - 1, {}};
-        table.kernel.assign(std::size_t(g.rows * table.stride), 0.0);
-        for (Index dr = 0; dr < g.rows; ++dr)
-          for (Index dc = -(w - 1); dc <= w - 1; ++dc)
-            table.kernel[std::size_t(dr * table.stride + dc + w - 1)] =
-                1.0 / (std::sqrt(double(dr * dr) + double(dc * dc)) + options_.eps);
-        tables_.push_back(std::move(table));
-      }
-      view_table_[std::size_t(v)] = t;
+      while (t < grids_.size() && grids_[t].grid != g) ++t;
+      if (t == grids_.size()) grids_.push_back(make_grid_kernels(g, options_.eps));
+      grids_[t].views.push_back(v);
+      view_grid_[std::size_t(v)] = t;
     }
   }
 
@@ -119,126 +109,313 @@ class SpatialWeighting {
 
   /// R of view v (Eq. 3) from its N_v scores; `s` and `r` hold N_v entries, raster order.
   /// Each R[n] is summed over sources in ascending raster order, starting from 0: the
-  /// same additions in the same order as the double loop, so the same bits. Several
-  /// targets (a few rows of packets) are summed at once in registers, one source at a
-  /// time. Allocation-free.
+  /// same additions in the same order as the double loop, so the same bits. Allocation-free.
   void weigh(Index v, const double* s, double* r) const noexcept {
-    const Table& t = tables_[view_table_[std::size_t(v)]];
-    const Index packets = (t.grid.cols + kLanes - 1) / kLanes;
-    for (Index first = 0; first < packets; first += kMaxPackets) {
-      const Index c0 = first * kLanes;
-      switch (std::min(packets - first, kMaxPackets)) {
-        case 1:
-          weigh_columns<1>(t, s, c0, r);
-          break;
-        case 2:
-          weigh_columns<2>(t, s, c0, r);
-          break;
-        case 3:
-          weigh_columns<3>(t, s, c0, r);
-          break;
-        case 4:
-          weigh_columns<4>(t, s, c0, r);
-          break;
-        case 5:
-          weigh_columns<5>(t, s, c0, r);
-          break;
-        case 6:
-          weigh_columns<6>(t, s, c0, r);
-          break;
-        case 7:
-          weigh_columns<7>(t, s, c0, r);
-          break;
-        default:
-          weigh_columns<8>(t, s, c0, r);
-          break;
-      }
-    }
+    const double* src[1] = {s};
+    double* dst[1] = {r};
+    Kernel<double>::template weigh_views<1>(grids_[view_grid_[std::size_t(v)]].d, src, dst);
   }
 
   /// Ŝ for all views: SAW (unless disabled) then the normalisation, view by view.
+  /// Views that share a grid are weighed together (each kernel entry loaded once for all
+  /// of them); every R[n] is still its own raster-order sum, so the bits are those of
+  /// `weigh` view by view.
   /// @param[in]  s        N scores S_intra, view-major raster order
   /// @param[out] refined  N values Ŝ (may alias nothing in s)
   void apply(const double* s, double* refined) const noexcept {
+    if (options_.enabled) weigh_all<double>(s, refined);
     for (Index v = 0; v < layout_.num_views(); ++v) {
       const Index off = layout_.offset(v), n = layout_.view_size(v);
-      if (options_.enabled)
-        weigh(v, s + off, refined + off);
-      else
-        std::copy(s + off, s + off + n, refined + off);
+      if (!options_.enabled) std::copy(s + off, s + off + n, refined + off);
       normalize(options_.normalization, refined + off, n);
     }
   }
 
- private:
-  using Packet = typename Eigen::internal::packet_traits<double>::type;
-  static constexpr Index kLanes = Eigen::internal::packet_traits<double>::size;
-  static constexpr Index kMaxPackets = 8;  // target columns summed at once: 8 packets
+  /// R of every view in float: the same raster-order sums as `apply`, but of float
+  /// products in float (twice the lanes per instruction), no normalisation. Within
+  /// `float_error_bound` of the double R; `Selector<float>` ranks on these and recomputes
+  /// in double, with `exact_weights`, every token whose rank the bound leaves open.
+  /// Requires options().enabled.
+  void weigh_float(const float* s, float* r) const noexcept { weigh_all<float>(s, r); }
 
+  /// The double R[n] (the bits of `apply` before normalisation) of `count` targets of
+  /// view v, from the view's N_v double scores. O(N_v) per target; several targets are
+  /// summed side by side. Requires options().enabled.
+  void exact_weights(Index v, const double* s, const Index* targets, Index count,
+                     double* out) const noexcept {
+    const GridKernels& k = grids_[view_grid_[std::size_t(v)]];
+    Index i = 0;
+    for (; i + 8 <= count; i += 8) exact_block<8>(k, s, targets + i, out + i);
+    for (; i + 4 <= count; i += 4) exact_block<4>(k, s, targets + i, out + i);
+    for (; i < count; ++i) exact_block<1>(k, s, targets + i, out + i);
+  }
+
+  /// A bound on |R_float[n] − R_double[n]| for every target of view v, given the largest
+  /// |score| of the view. Each of the N_v float multiply-adds rounds at most twice
+  /// (unfused multiply and add) by at most u = 2⁻²⁴ of a partial sum, which is at most
+  /// Σ_i k_ni·|s_i| ≤ max|s|·max_n Σ_i k_ni; the float kernel values and the double sum
+  /// add a few more roundings, and flushed or subnormal floats at most 2⁻¹²⁶ per step.
+  /// Requires options().enabled.
+  double float_error_bound(Index v, double max_abs_score) const noexcept {
+    const GridKernels& k = grids_[view_grid_[std::size_t(v)]];
+    const double n = double(k.grid.size());
+    const double u = std::ldexp(1.0, -24);
+    return ((2.0 * n + 8.0) * u) * 1.01 * max_abs_score * k.max_kernel_sum +
+           (2.0 * n + 8.0) * std::ldexp(1.0, -125);
+  }
+
+ private:
+  static constexpr int kMaxViews = 6;  // views of one grid weighed in one pass
+
+  // The targets of a view are covered by tiles of TR rows x TC columns (TR·TC = lanes,
+  // the shape that wastes the fewest lanes on this grid); one packet holds one tile.
+  // For a tile whose top-left target is (rt, ct) and a source (rs, cs), the packet of
+  // kernel values depends on the offset (rt − rs, ct − cs) only: `windows` holds one
+  // aligned packet per offset, (2H − 1)·(2W − 1) of them, so the kernel's loads are
+  // aligned and shared by every view of the grid.
+  template <class T>
   struct Table {
+    static constexpr int kLanes = Eigen::internal::packet_traits<T>::size;
     Grid grid;
-    Index stride = 0;            // padded width + W − 1
-    std::vector<double> kernel;  // [H, stride]; entry dc + W − 1 of row dr
+    int tile_rows = 1, tile_cols = kLanes;
+    Index tiles_down = 0, tiles_across = 0;
+    std::vector<T, Eigen::aligned_allocator<T>> windows;
   };
 
-  // Target columns [c0, c0 + NP·lanes) of every row, a few rows at a time: as many
-  // independent sums as half the vector registers hold, which hides the latency of the
-  // multiply-adds (8 sums are latency-bound on AVX-512, 16 are not).
-  template <int NP>
-  static void weigh_columns(const Table& t, const double* s, Index c0, double* r) noexcept {
-    constexpr int kSums = EIGEN_ARCH_DEFAULT_NUMBER_OF_REGISTERS / 2;
-    weigh_rows<NP, (kSums / NP > 1 ? kSums / NP : 1)>(t, s, 0, c0, r);
+  struct GridKernels {
+    Grid grid;
+    Table<double> d;
+    Table<float> f;
+    std::vector<double> mirror;   // [H, 2W − 1]: the kernel at offset (dr, dc − W + 1)
+    double max_kernel_sum = 0.0;  // max over targets n of Σ_i k_ni
+    std::vector<Index> views;     // the views of the layout on this grid
+  };
+
+  // The kernel value at an offset: the one formula every path uses, so every path
+  // multiplies by the same double.
+  static double kernel_value(Index dr, Index dc, double eps) noexcept {
+    const double y = double(dr), x = double(dc);
+    return 1.0 / (std::sqrt(y * y + x * x) + eps);
   }
 
-  // Rows [rt, H) in blocks of NR rows, the rest in blocks of NR/2, ...
-  template <int NP, int NR>
-  static void weigh_rows(const Table& t, const double* s, Index rt, Index c0, double* r) noexcept {
-    for (; rt + NR <= t.grid.rows; rt += NR) weigh_block<NP, NR>(t, s, rt, c0, r);
-    if constexpr (NR > 1) weigh_rows<NP, NR / 2>(t, s, rt, c0, r);
-  }
-
-  // R at rows [rt0, rt0 + NR) x columns [c0, c0 + NP·lanes) ∩ the grid. Source (rs, cs)
-  // meets target column c through kernel entry c − cs + W − 1 of row |rt − rs|: for a
-  // packet of consecutive targets that is one contiguous load.
-  template <int NP, int NR>
-  static void weigh_block(const Table& t, const double* s, Index rt0, Index c0,
-                          double* r) noexcept {
-    namespace ei = Eigen::internal;
-    const Index h = t.grid.rows, w = t.grid.cols;
-    Packet acc[NR][NP];
-    for (int a = 0; a < NR; ++a)
-      for (int p = 0; p < NP; ++p) acc[a][p] = ei::pset1<Packet>(0.0);
-    for (Index rs = 0; rs < h; ++rs) {
-      const double* k[NR];
-      for (int a = 0; a < NR; ++a)
-        k[a] = t.kernel.data() + std::abs(rt0 + a - rs) * t.stride + (w - 1) + c0;
-      const double* src = s + rs * w;
-      for (Index cs = 0; cs < w; ++cs) {
-        const Packet b = ei::pset1<Packet>(src[cs]);
-        for (int a = 0; a < NR; ++a)
-          for (int p = 0; p < NP; ++p)
-            acc[a][p] = ei::pmadd(b, ei::ploadu<Packet>(k[a] - cs + p * kLanes), acc[a][p]);
+  template <class T>
+  static Table<T> make_table(Grid g, double eps) {
+    constexpr int lanes = Table<T>::kLanes;
+    Table<T> t;
+    t.grid = g;
+    Index best = -1;
+    for (int tr = lanes; tr >= 1; tr /= 2) {  // prefer wide tiles on equal waste
+      const int tc = lanes / tr;
+      const Index down = (g.rows + tr - 1) / tr, across = (g.cols + tc - 1) / tc;
+      const Index used = down * across * lanes;
+      if (best < 0 || used < best || (used == best && tc > t.tile_cols)) {
+        best = used;
+        t.tile_rows = tr;
+        t.tile_cols = tc;
+        t.tiles_down = down;
+        t.tiles_across = across;
       }
     }
-    for (int a = 0; a < NR; ++a) {
-      double* out = r + (rt0 + a) * w;
-      for (int p = 0; p < NP; ++p) {
-        const Index c = c0 + p * kLanes;
-        if (c + kLanes <= w) {
-          ei::pstoreu(out + c, acc[a][p]);
-        } else if (c < w) {  // the last, partial packet of a row
-          double lanes[kLanes];
-          ei::pstoreu(lanes, acc[a][p]);
-          std::copy(lanes, lanes + (w - c), out + c);
+    const Index h = g.rows, w = g.cols, span = 2 * w - 1;
+    t.windows.assign(std::size_t((2 * h - 1) * span * lanes), T(0));
+    for (Index dr = -(h - 1); dr <= h - 1; ++dr)
+      for (Index dc = -(w - 1); dc <= w - 1; ++dc) {
+        T* p = t.windows.data() + ((dr + h - 1) * span + dc + w - 1) * lanes;
+        for (int a = 0; a < t.tile_rows; ++a)
+          for (int b = 0; b < t.tile_cols; ++b)
+            p[a * t.tile_cols + b] = T(kernel_value(dr + a, dc + b, eps));
+      }
+    return t;
+  }
+
+  static GridKernels make_grid_kernels(Grid g, double eps) {
+    GridKernels k;
+    k.grid = g;
+    k.d = make_table<double>(g, eps);
+    k.f = make_table<float>(g, eps);
+    const Index span = 2 * g.cols - 1;
+    k.mirror.resize(std::size_t(g.rows * span));
+    for (Index dr = 0; dr < g.rows; ++dr)
+      for (Index dc = -(g.cols - 1); dc < g.cols; ++dc)
+        k.mirror[std::size_t(dr * span + dc + g.cols - 1)] = kernel_value(dr, dc, eps);
+    // Σ_i k_ni for every target: the double kernel applied to ones.
+    const std::vector<double> ones(std::size_t(g.size()), 1.0);
+    std::vector<double> sums(ones.size());
+    const double* src[1] = {ones.data()};
+    double* dst[1] = {sums.data()};
+    Kernel<double>::template weigh_views<1>(k.d, src, dst);
+    k.max_kernel_sum = *std::max_element(sums.begin(), sums.end());
+    return k;
+  }
+
+  // Every view, in T: groups of up to kMaxViews views of one grid per pass.
+  template <class T>
+  void weigh_all(const T* s, T* r) const noexcept {
+    for (const GridKernels& k : grids_) {
+      const Table<T>& t = table<T>(k);
+      const std::size_t nv = k.views.size();
+      for (std::size_t first = 0; first < nv; first += kMaxViews) {
+        const T* src[kMaxViews];
+        T* dst[kMaxViews];
+        const std::size_t count = std::min<std::size_t>(nv - first, kMaxViews);
+        for (std::size_t j = 0; j < count; ++j) {
+          const Index off = layout_.offset(k.views[first + j]);
+          src[j] = s + off;
+          dst[j] = r + off;
+        }
+        Kernel<T>::dispatch_views(t, count, src, dst);
+      }
+    }
+  }
+
+  template <class T>
+  static const Table<T>& table(const GridKernels& k) noexcept {
+    if constexpr (std::is_same_v<T, double>)
+      return k.d;
+    else
+      return k.f;
+  }
+
+  // NB targets of one view summed side by side (independent chains hide the latency of
+  // the multiply-adds), each exactly as the packet kernel sums its lane: source (rs, cs)
+  // meets target (rt, ct) through entry cs − ct + W − 1 of mirrored row |rt − rs|.
+  template <int NB>
+  static void exact_block(const GridKernels& k, const double* s, const Index* targets,
+                          double* out) noexcept {
+    const Index w = k.grid.cols, span = 2 * w - 1;
+    Index tr[NB], tc[NB];
+    double acc[NB];
+    for (int j = 0; j < NB; ++j) {
+      tr[j] = targets[j] / w;
+      tc[j] = targets[j] % w;
+      acc[j] = 0.0;
+    }
+    for (Index rs = 0; rs < k.grid.rows; ++rs) {
+      const double* row[NB];
+      for (int j = 0; j < NB; ++j)
+        row[j] = k.mirror.data() + std::abs(tr[j] - rs) * span + (w - 1) - tc[j];
+      const double* x = s + rs * w;
+      for (Index cs = 0; cs < w; ++cs)
+        for (int j = 0; j < NB; ++j) {
+#ifdef EIGEN_VECTORIZE_FMA
+          acc[j] = std::fma(x[cs], row[j][cs], acc[j]);
+#else
+          acc[j] = acc[j] + x[cs] * row[j][cs];
+#endif
+        }
+    }
+    for (int j = 0; j < NB; ++j) out[j] = acc[j];
+  }
+
+  // The tiled kernel in T (double for the contract's R, float for the fast first pass).
+  template <class T>
+  struct Kernel {
+    using Packet = typename Eigen::internal::packet_traits<T>::type;
+    static constexpr int kLanes = Table<T>::kLanes;
+    // Accumulators kept in registers: three quarters of the vector registers (24 of
+    // AVX-512's 32), the rest hold the broadcast scores.
+    static constexpr int kSums = EIGEN_ARCH_DEFAULT_NUMBER_OF_REGISTERS * 3 / 4;
+
+    static void dispatch_views(const Table<T>& t, std::size_t count, const T* const* src,
+                               T* const* dst) noexcept {
+      switch (count) {
+        case 1:
+          return weigh_views<1>(t, src, dst);
+        case 2:
+          return weigh_views<2>(t, src, dst);
+        case 3:
+          return weigh_views<3>(t, src, dst);
+        case 4:
+          return weigh_views<4>(t, src, dst);
+        case 5:
+          return weigh_views<5>(t, src, dst);
+        default:
+          return weigh_views<6>(t, src, dst);
+      }
+    }
+
+    // All tiles of VS views of one grid, NT tiles (each for all VS views) at a time.
+    // More than 8 tiles at once spreads the loads over more of the window table than the
+    // L1 cache keeps (measured: one 27x27 view is 1.7x slower with 16 tiles than with 8).
+    template <int VS>
+    static void weigh_views(const Table<T>& t, const T* const* src, T* const* dst) noexcept {
+      constexpr int nt = std::clamp(kSums / VS, 1, 8);
+      weigh_tiles<VS, nt>(t, src, dst, 0);
+    }
+
+    // Tiles [first, end) in runs of NT, the rest in runs of NT/2, ...
+    template <int VS, int NT>
+    static void weigh_tiles(const Table<T>& t, const T* const* src, T* const* dst,
+                            Index first) noexcept {
+      const Index end = t.tiles_down * t.tiles_across;
+      for (; first + NT <= end; first += NT) weigh_run<VS, NT>(t, src, dst, first);
+      if constexpr (NT > 1) weigh_tiles<VS, NT / 2>(t, src, dst, first);
+    }
+
+    // Tiles [first, first + NT) (raster order of tiles) of VS views. Source i = (rs, cs),
+    // in ascending raster order, meets tile j through the window at offset
+    // (rt_j − rs, ct_j − cs): the same pointer step for every tile.
+    template <int VS, int NT>
+    static void weigh_run(const Table<T>& t, const T* const* src, T* const* dst,
+                          Index first) noexcept {
+      namespace ei = Eigen::internal;
+      const Index h = t.grid.rows, w = t.grid.cols, span = 2 * w - 1;
+      const T* base[NT];
+      Index rt[NT], ct[NT];
+      for (int j = 0; j < NT; ++j) {
+        rt[j] = (first + j) / t.tiles_across * t.tile_rows;
+        ct[j] = (first + j) % t.tiles_across * t.tile_cols;
+        base[j] = t.windows.data() + ((rt[j] + h - 1) * span + ct[j] + w - 1) * kLanes;
+      }
+      Packet acc[NT][VS];
+      for (int j = 0; j < NT; ++j)
+        for (int v = 0; v < VS; ++v) acc[j][v] = ei::pset1<Packet>(T(0));
+      for (Index rs = 0; rs < h; ++rs) {
+        const Index row = rs * span * kLanes;
+        for (Index cs = 0; cs < w; ++cs) {
+          const Index step = row + cs * kLanes, i = rs * w + cs;
+          Packet b[VS];
+          for (int v = 0; v < VS; ++v) b[v] = ei::pset1<Packet>(src[v][i]);
+          for (int j = 0; j < NT; ++j) {
+            Packet k = ei::pload<Packet>(base[j] - step);
+            keep_in_register(k);
+            for (int v = 0; v < VS; ++v) acc[j][v] = ei::pmadd(b[v], k, acc[j][v]);
+          }
         }
       }
+      for (int j = 0; j < NT; ++j)
+        for (int v = 0; v < VS; ++v) store_tile(t, acc[j][v], rt[j], ct[j], dst[v]);
     }
-  }
+
+    // Loads each window once into a register for all VS views. Left alone, GCC folds
+    // the load into every one of the VS multiply-adds, and 1.1 loads per multiply-add are
+    // more than the load ports sustain (3 views of 27x27 in double: 48 us against 37 us).
+    // The empty asm only tells the compiler the value may have changed; it emits nothing.
+    static void keep_in_register(Packet& k) noexcept {
+#if defined(__GNUC__) && (defined(__x86_64__) || defined(__i386__))
+      __asm__("" : "+v"(k));
+#else
+      (void)k;
+#endif
+    }
+
+    // The lanes of a tile that fall inside the grid, to their targets.
+    static void store_tile(const Table<T>& t, const Packet& acc, Index rt, Index ct,
+                           T* r) noexcept {
+      alignas(64) T lanes[kLanes];
+      Eigen::internal::pstore(lanes, acc);
+      const Index rows = std::min<Index>(t.tile_rows, t.grid.rows - rt);
+      const Index cols = std::min<Index>(t.tile_cols, t.grid.cols - ct);
+      for (Index a = 0; a < rows; ++a)
+        std::copy(lanes + a * t.tile_cols, lanes + a * t.tile_cols + cols,
+                  r + (rt + a) * t.grid.cols + ct);
+    }
+  };
 
   ViewLayout layout_;
   SawOptions options_;
-  std::vector<Table> tables_;
-  std::vector<std::size_t> view_table_;
+  std::vector<GridKernels> grids_;
+  std::vector<std::size_t> view_grid_;
 };
 
 }  // namespace bfa
