@@ -3,6 +3,7 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <cstring>
 #include <random>
 
 #include "bfa/heads.hpp"
@@ -125,6 +126,34 @@ TEST(Heads, MeanSummariesAveragePerView) {
   EXPECT_DOUBLE_EQ(c(0, 1), 4.0);
   EXPECT_DOUBLE_EQ(c(1, 0), 5.0);
   EXPECT_DOUBLE_EQ(c(1, 1), 7.0);
+}
+
+// The blocked loop of mean_summaries (chunks of rows, columns in registers) must give the
+// bits of the plain one: each column summed from 0 over the view's rows in order, then
+// divided by the count. Widths around the packet and block sizes, views of 1..40 rows
+// (chunk edges), a row stride wider than D.
+TYPED_TEST(MlpTyped, MeanSummariesAreBitIdenticalToThePlainRowOrderLoop) {
+  using S = TypeParam;
+  const ViewLayout layout{{1, 1}, {3, 5}, {4, 4}, {5, 8}, {2, 9}};
+  const Index N = layout.num_tokens(), V = layout.num_views();
+  std::mt19937_64 rng(3);
+  std::uniform_real_distribution<double> u(-3.0, 3.0);
+  for (Index dim : {1, 3, 7, 8, 16, 17, 64, 127, 128, 129, 200, 1152}) {
+    const Index stride = dim + 5;
+    RowMatrixX<S> t(N, stride);
+    for (Index i = 0; i < t.size(); ++i) t.data()[i] = S(u(rng));
+    RowMatrixX<S> got(V, dim), want(V, dim);
+    mean_summaries(layout, t.data(), stride, dim, got.data());
+    for (Index v = 0; v < V; ++v) {
+      for (Index d = 0; d < dim; ++d) {
+        S acc = S(0);
+        for (Index i = 0; i < layout.view_size(v); ++i) acc += t(layout.offset(v) + i, d);
+        want(v, d) = acc / S(layout.view_size(v));
+      }
+    }
+    ASSERT_EQ(0, std::memcmp(got.data(), want.data(), sizeof(S) * std::size_t(got.size())))
+        << "dim=" << dim;
+  }
 }
 
 }  // namespace

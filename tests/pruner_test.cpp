@@ -214,6 +214,11 @@ TEST(Pruner, RejectsMismatchedShapesNamingBothValues) {
   RowMatrixXf t3 = RowMatrixXf::Zero(144, 8), out3(3 * p.output_size(), 8);
   expect([&] { two.prune_batch(3, token_map(t3), mutable_token_map(out3)); },
          "batch=3 is outside [1, max_batch=2]");
+  // gather_rows looks ahead (prefetch) but still checks each index when it copies it.
+  const Index bad_kept[] = {0, 1, 99};
+  RowMatrixXf three(3, 8);
+  expect([&] { gather_rows(token_map(t), bad_kept, 3, mutable_token_map(three)); },
+         "kept index 99 is outside [0, 48)");
 }
 
 }  // namespace

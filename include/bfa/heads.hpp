@@ -6,6 +6,7 @@
 /// Inter-IP f_inter: R^{V·D_c} -> V logits on [c_0, ..., c_{V-1}]; S_inter = σ(·) per view.
 /// c_v is the view's CLS row when the encoder has one, else the mean of its tokens (D_c = D).
 
+#include <algorithm>
 #include <cstdint>
 #include <vector>
 
@@ -79,23 +80,82 @@ struct Heads {
   }
 };
 
+// Eigen's packet types carry alignment attributes that GCC drops (harmlessly) when they
+// are template arguments; Eigen's own headers are system headers and stay quiet.
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wignored-attributes"
+#endif
 /// c_v = mean of view v's token rows, for every view (SPEC §1).
 /// @param[in]  tokens   N x D, view-major raster order, any row stride
 /// @param[out] summary  V x D, row-major dense (caller memory)
 /// Accumulates in Scalar in row order; allocation-free.
+///
+/// Every column is summed from 0 over the view's rows in ascending order and then divided
+/// by the row count, as `c.setZero(); for (row) c += row; c /= n;` does; the loop is only
+/// blocked so that the partial sums of 8 packets of columns stay in registers across a
+/// chunk of rows (instead of a load and a store of c per row and packet), which makes the
+/// pass as fast as the memory stream it is. Same bits as the plain loop.
 template <class Scalar>
 void mean_summaries(const ViewLayout& layout, const Scalar* tokens, Index row_stride, Index dim,
                     Scalar* summary) noexcept {
+  using Packet = typename Eigen::internal::packet_traits<Scalar>::type;
+  constexpr Index P = Eigen::internal::packet_traits<Scalar>::size;
+  constexpr Index kRows = 16;  // rows per chunk: 16 rows of 1152 floats are 72 KB
+  using Eigen::internal::padd;
+  using Eigen::internal::ploadu;
+  using Eigen::internal::pstoreu;
   for (Index v = 0; v < layout.num_views(); ++v) {
-    Eigen::Map<VectorX<Scalar>> c(summary + v * dim, dim);
-    c.setZero();
+    Scalar* c = summary + v * dim;
+    std::fill(c, c + dim, Scalar(0));
     const Index n = layout.view_size(v);
     const Scalar* base = tokens + layout.offset(v) * row_stride;
-    for (Index i = 0; i < n; ++i)
-      c += Eigen::Map<const VectorX<Scalar>>(base + i * row_stride, dim);
-    c /= Scalar(n);
+    for (Index i0 = 0; i0 < n; i0 += kRows) {
+      const Index i1 = std::min(n, i0 + kRows);
+      Index d = 0;
+      for (; d + 8 * P <= dim; d += 8 * P) {
+        Packet a0 = ploadu<Packet>(c + d), a1 = ploadu<Packet>(c + d + P),
+               a2 = ploadu<Packet>(c + d + 2 * P), a3 = ploadu<Packet>(c + d + 3 * P),
+               a4 = ploadu<Packet>(c + d + 4 * P), a5 = ploadu<Packet>(c + d + 5 * P),
+               a6 = ploadu<Packet>(c + d + 6 * P), a7 = ploadu<Packet>(c + d + 7 * P);
+        for (Index i = i0; i < i1; ++i) {
+          const Scalar* r = base + i * row_stride + d;
+          a0 = padd(a0, ploadu<Packet>(r));
+          a1 = padd(a1, ploadu<Packet>(r + P));
+          a2 = padd(a2, ploadu<Packet>(r + 2 * P));
+          a3 = padd(a3, ploadu<Packet>(r + 3 * P));
+          a4 = padd(a4, ploadu<Packet>(r + 4 * P));
+          a5 = padd(a5, ploadu<Packet>(r + 5 * P));
+          a6 = padd(a6, ploadu<Packet>(r + 6 * P));
+          a7 = padd(a7, ploadu<Packet>(r + 7 * P));
+        }
+        pstoreu(c + d, a0);
+        pstoreu(c + d + P, a1);
+        pstoreu(c + d + 2 * P, a2);
+        pstoreu(c + d + 3 * P, a3);
+        pstoreu(c + d + 4 * P, a4);
+        pstoreu(c + d + 5 * P, a5);
+        pstoreu(c + d + 6 * P, a6);
+        pstoreu(c + d + 7 * P, a7);
+      }
+      for (; d + P <= dim; d += P) {
+        Packet a = ploadu<Packet>(c + d);
+        for (Index i = i0; i < i1; ++i) a = padd(a, ploadu<Packet>(base + i * row_stride + d));
+        pstoreu(c + d, a);
+      }
+      for (; d < dim; ++d) {
+        Scalar a = c[d];
+        for (Index i = i0; i < i1; ++i) a += base[i * row_stride + d];
+        c[d] = a;
+      }
+    }
+    Eigen::Map<VectorX<Scalar>> cm(c, dim);
+    cm /= Scalar(n);
   }
 }
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC diagnostic pop
+#endif
 
 extern template struct Heads<float>;
 extern template struct Heads<double>;

@@ -22,6 +22,23 @@
 
 namespace bfa {
 
+namespace detail {
+/// Rows ahead of the copy whose cache lines a gather asks for: the kept rows are scattered,
+/// so the hardware prefetcher cannot guess the next one (15-20% off the gather, measured
+/// at the VLA shapes; streaming stores did not help).
+inline constexpr Index kGatherAhead = 2;
+/// Asks for every cache line of `bytes` bytes at `p` (a hint: never faults).
+inline void prefetch_row(const void* p, std::size_t bytes) noexcept {
+#if defined(__GNUC__) || defined(__clang__)
+  const char* c = static_cast<const char*>(p);
+  for (std::size_t o = 0; o < bytes; o += 64) __builtin_prefetch(c + o, 0, 3);
+#else
+  (void)p;
+  (void)bytes;
+#endif
+}
+}  // namespace detail
+
 /// An array with one row per token (N rows, or B·N for a batch), e.g. RDT's position
 /// embeddings, whose kept rows are gathered together with the tokens. Any element type:
 /// rows are copied as bytes.
@@ -84,9 +101,13 @@ class SideArrays {
 /// Copies rows `kept[0..k)` + `src_base` of a side array to output rows `dst_base..+k`.
 inline void gather(const SideArray& a, const Index* kept, Index k, Index src_base,
                    Index dst_base) noexcept {
-  for (Index i = 0; i < k; ++i)
+  for (Index i = 0; i < k; ++i) {
+    if (i + detail::kGatherAhead < k)
+      detail::prefetch_row(a.src_ + (src_base + kept[i + detail::kGatherAhead]) * a.src_stride_,
+                           std::size_t(a.row_bytes_));
     std::memcpy(a.dst_ + (dst_base + i) * a.dst_stride_,
                 a.src_ + (src_base + kept[i]) * a.src_stride_, std::size_t(a.row_bytes_));
+  }
 }
 
 /// Copies rows `kept[0..k)` of `in` to rows 0..k of `out` (the pruned token matrix).
@@ -97,6 +118,9 @@ void gather_rows(TokenMap<T> in, const Index* kept, Index k, MutableTokenMap<T> 
   for (Index i = 0; i < k; ++i) {
     BFA_CHECK(kept[i] >= 0 && kept[i] < in.rows(), "kept index ", kept[i], " is outside [0, ",
               in.rows(), ")");
+    if (i + detail::kGatherAhead < k && kept[i + detail::kGatherAhead] >= 0 &&
+        kept[i + detail::kGatherAhead] < in.rows())
+      detail::prefetch_row(in.row(kept[i + detail::kGatherAhead]), std::size_t(in.cols()) * sizeof(T));
     std::memcpy(out.row(i), in.row(kept[i]), std::size_t(in.cols()) * sizeof(T));
   }
 }
@@ -336,8 +360,12 @@ class Pruner {
                   const BasicSelection<Scalar>& r, Index b) const noexcept {
     const Index N = layout_.num_tokens();
     const std::size_t row_bytes = std::size_t(d_) * sizeof(T);
-    for (Index i = 0; i < k_; ++i)
+    for (Index i = 0; i < k_; ++i) {
+      if (i + detail::kGatherAhead < k_)
+        detail::prefetch_row(tokens.row(b * N + r.kept[std::size_t(i + detail::kGatherAhead)]),
+                             row_bytes);
       std::memcpy(out.row(b * k_ + i), tokens.row(b * N + r.kept[std::size_t(i)]), row_bytes);
+    }
     for (const SideArray& a : sides) gather(a, r.kept.data(), k_, b * N, b * k_);
   }
 
