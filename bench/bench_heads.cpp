@@ -29,7 +29,9 @@ void heads(benchmark::State& state, const Shape& shape) {
   state.SetItemsProcessed(state.iterations() * N);
 }
 
-// The floor: y[N, hidden] += x[N, D] · W[hidden, D]ᵀ, nothing else.
+// The floor: y[N, hidden] = x[N, D] · W[hidden, D]ᵀ, nothing else: the product of the
+// intra head's first layer computed from scratch, as the backend does it (`assign`: BLAS
+// with beta = 0; Eigen zeroes y, its kernel only accumulates). A prune cannot go under it.
 void floor_gemm(benchmark::State& state, const Shape& shape) {
   const Index N = shape.tokens(), D = shape.dim, H = shape.intra_hidden;
   const Heads<float> h = shape.heads();
@@ -39,7 +41,7 @@ void floor_gemm(benchmark::State& state, const Shape& shape) {
   gemm.reserve(N, H, D);
   const float* w = h.intra.layer(0).weight.data();
   CallTimer(state).run([&] {
-    gemm.run(x.data(), D, N, w, y.data(), H);
+    gemm.assign(x.data(), D, N, w, y.data(), H);
     benchmark::DoNotOptimize(y.data());
     benchmark::ClobberMemory();
   });

@@ -84,7 +84,7 @@ void prune_over_floor(benchmark::State& state, const Shape& shape) {
   pruner.prune(token_map(x), mutable_token_map(out));  // warm, untimed
   for (auto _ : state) {
     const double t0 = thread_seconds();
-    gemm.run(x.data(), D, N, w, y.data(), H);
+    gemm.assign(x.data(), D, N, w, y.data(), H);
     benchmark::DoNotOptimize(y.data());
     benchmark::ClobberMemory();
     const double t1 = thread_seconds();

@@ -120,7 +120,7 @@ void floor_gemm(benchmark::State& state, const Shape& shape) {
   detail::LayerGemm<float> gemm;
   gemm.reserve(N, H, D);
   CallTimer(state).run([&] {
-    gemm.run(x.data(), D, N, h.intra.layer(0).weight.data(), y.data(), H);
+    gemm.assign(x.data(), D, N, h.intra.layer(0).weight.data(), y.data(), H);
     benchmark::DoNotOptimize(y.data());
     benchmark::ClobberMemory();
   });

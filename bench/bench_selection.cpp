@@ -5,7 +5,8 @@
 namespace bfa::bench {
 namespace {
 
-// scores -> kept: non-finite check, SAW, normalisation, local + global top-k.
+// scores -> kept: non-finite check, SAW (float pass, then double where the bound leaves a
+// decision open), normalisation, local + global top-k.
 void selection(benchmark::State& state, const Shape& shape) {
   const ViewLayout layout = shape.layout();
   Selector<float> selector(layout, shape.selection());
@@ -19,6 +20,7 @@ void selection(benchmark::State& state, const Shape& shape) {
   });
   state.SetItemsProcessed(state.iterations() * layout.num_tokens());
   state.counters["K"] = double(selector.output_size());
+  state.counters["recomputed"] = double(selector.recomputed());  // summed in double
 }
 
 // SAW (Eq. 3) + minmax normalisation of every view, in double.

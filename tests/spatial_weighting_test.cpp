@@ -138,9 +138,9 @@ TEST(SpatialWeighting, ViewsSharingAGridKeepTheirOwnBits) {
 }
 
 TEST(SpatialWeighting, ExactWeightsGiveTheBitsOfApply) {
-  // exact_weights recomputes single targets (Selector<float> uses it on the tokens whose
+  // exact_weights recomputes single tokens (Selector<float> uses it on the tokens whose
   // rank the float pass leaves open): the bits must be those of the tiled double kernel,
-  // for 1 to 19 targets at once (blocks of 8, 4 and single chains), repeats included.
+  // for 1 to 40 tokens at once (chains of 8, 4, 2 and 1), repeats included.
   std::mt19937_64 rng(23);
   for (int trial = 0; trial < 30; ++trial) {
     const Grid g{1 + Index(rng() % 30), 1 + Index(rng() % 30)};
@@ -154,11 +154,20 @@ TEST(SpatialWeighting, ExactWeightsGiveTheBitsOfApply) {
       const Index n = layout.view_size(v), count = 1 + Index(rng() % 19);
       std::vector<Index> targets(static_cast<std::size_t>(count));
       for (Index& t : targets) t = Index(rng() % std::uint64_t(n));
+      for (Index& t : targets) t += layout.offset(v);
       std::vector<double> got(targets.size());
-      op.exact_weights(v, s.data() + layout.offset(v), targets.data(), count, got.data());
+      op.exact_weights(s.data(), targets.data(), count, got.data());
       for (Index j = 0; j < count; ++j)
-        ASSERT_EQ(got[std::size_t(j)], want[std::size_t(layout.offset(v) + targets[std::size_t(j)])])
+        ASSERT_EQ(got[std::size_t(j)], want[std::size_t(targets[std::size_t(j)])])
             << "trial " << trial << " view " << v << " target " << targets[std::size_t(j)];
+    }
+    // Tokens of all views in one batch, in any order (chains across views of one grid).
+    std::vector<Index> all(static_cast<std::size_t>(1 + rng() % 40));
+    for (Index& t : all) t = Index(rng() % std::uint64_t(layout.num_tokens()));
+    std::vector<double> got(all.size());
+    op.exact_weights(s.data(), all.data(), Index(all.size()), got.data());
+    for (std::size_t j = 0; j < all.size(); ++j) {
+      ASSERT_EQ(got[j], want[std::size_t(all[j])]) << "trial " << trial << " token " << all[j];
     }
   }
 }

@@ -13,6 +13,7 @@
 #include <functional>
 #include <limits>
 #include <string>
+#include <type_traits>
 #include <vector>
 
 #include "bfa/error.hpp"
@@ -94,6 +95,10 @@ class HierarchicalSelector {
     survivor_.resize(n);
     global_key_.resize(n);
     survivor_end_.resize(std::size_t(V));
+    band_pos_.resize(n);
+    band_key_.resize(n);
+    band_.resize(n);
+    band_index_.resize(n);
   }
 
   const ViewLayout& layout() const noexcept { return layout_; }
@@ -156,6 +161,69 @@ class HierarchicalSelector {
     BFA_ASSERT(c == k_);
   }
 
+  /// The same selection from approximate Ŝ, recomputing only what the approximation
+  /// leaves open. On entry every refined[g] is either exact or within err[v] of the exact
+  /// Ŝ of its view v (err[v] ≥ 0); every value, exact or not, and every S_inter must be
+  /// finite (Selector<float> guarantees it). `refine(g, count)` must make the listed
+  /// entries of `refined` exact (it may be handed entries that already are). The result
+  /// is that of `select` on the exact Ŝ, bit for bit.
+  ///
+  /// Each stage finds T, the k-th largest approximate key, and recomputes the band of
+  /// keys within w = 2.5·e of it (e: the stage's error bound). The exact k-th largest lies
+  /// within e of T (at least k approximate keys are ≥ T, fewer than k are > T), so a key
+  /// above the band is exactly above it and a key below the band exactly below it, with a
+  /// margin of 1.5·e; only the band's exact keys are ranked against each other. Making
+  /// more entries exact never moves an entry across a band, so the global stage's
+  /// recomputations leave the local result as it was.
+  template <class Refine>
+  void select_refining(double* refined, const double* inter, const double* err, Refine&& refine,
+                       Index* kept, Index* kept_per_view) noexcept {
+    const Index V = layout_.num_views();
+    Index m = 0;
+    for (Index v = 0; v < V; ++v) {
+      const Index off = layout_.offset(v), n = layout_.view_size(v);
+      Index* out = survivor_.data() + m;
+      const Index got = keep_best_refining(refined + off, n, local_keep(v), 2.5 * err[v], off,
+                                           refine, out);
+      m += got;
+      survivor_end_[std::size_t(v)] = m;
+    }
+    // Global stage: F of each survivor; e_F = max_v |S_inter[v]|·err[v], plus the
+    // rounding of the product.
+    double ef = 0.0, fmax = 0.0;
+    for (Index v = 0, j = 0; v < V; ++v) {
+      ef = std::max(ef, std::abs(inter[v]) * err[v]);
+      for (; j < survivor_end_[std::size_t(v)]; ++j) {
+        const double f = detail::rank_key(inter[v] * refined[survivor_[std::size_t(j)]]);
+        global_key_[std::size_t(j)] = f;
+        fmax = std::max(fmax, std::abs(f));
+      }
+    }
+    const double w = 2.5 * (ef + 4.0 * std::numeric_limits<double>::epsilon() * fmax);
+    Index* chosen = band_.data();  // survivors' positions that win, ascending
+    const Index c = top_refining(global_key_.data(), m, k_, w, chosen,
+                                 [&](const Index* pos, Index count) {
+                                   for (Index j = 0; j < count; ++j)
+                                     band_index_[std::size_t(j)] = survivor_[std::size_t(pos[j])];
+                                   refine(band_index_.data(), count);
+                                   for (Index j = 0; j < count; ++j) {
+                                     const Index g = band_index_[std::size_t(j)];
+                                     global_key_[std::size_t(pos[j])] = detail::rank_key(
+                                         inter[layout_.view_of(g)] * refined[g]);
+                                   }
+                                 });
+    BFA_ASSERT(c == k_);
+    Index begin = 0, q = 0;
+    for (Index v = 0; v < V; ++v) {
+      const Index end = survivor_end_[std::size_t(v)];
+      Index count = 0;
+      for (; q < c && chosen[q] < end; ++q, ++count) kept[q] = survivor_[std::size_t(chosen[q])];
+      kept_per_view[v] = count;
+      begin = end;
+    }
+    (void)begin;
+  }
+
  private:
   // The k-th largest of key[0..n) (1 <= k <= n), from a selection on a copy.
   double kth_largest(const double* key, Index n, Index k) noexcept {
@@ -194,6 +262,73 @@ class HierarchicalSelector {
     return false;
   }
 
+  // The local stage of one view under select_refining: rank keys of r[0..n), the band
+  // refined through `refine` (global indices base + i), survivors written ascending.
+  template <class Refine>
+  Index keep_best_refining(double* r, Index n, Index k, double w, Index base, Refine& refine,
+                           Index* out) noexcept {
+    if (k <= 0) return 0;
+    if (k >= n) {
+      for (Index i = 0; i < n; ++i) out[i] = base + i;
+      return n;
+    }
+    double* key = key_.data();
+    for (Index i = 0; i < n; ++i) key[i] = detail::rank_key(r[i]);
+    Index* chosen = band_.data();
+    const Index c = top_refining(key, n, k, w, chosen, [&](const Index* pos, Index count) {
+      for (Index j = 0; j < count; ++j) band_index_[std::size_t(j)] = base + pos[j];
+      refine(band_index_.data(), count);
+      for (Index j = 0; j < count; ++j) key[pos[j]] = detail::rank_key(r[pos[j]]);
+    });
+    for (Index j = 0; j < c; ++j) out[j] = base + chosen[j];
+    return c;
+  }
+
+  // Positions of the k best of key[0..n) (1 <= k <= n) by (key desc, position asc),
+  // ascending, into `chosen`; `refine(pos, count)` makes the keys at the listed positions
+  // exact. Keys more than w above the approximate k-th largest T win, keys more than w
+  // below lose; the band between is ranked on exact keys. In place, the winners become
+  // +inf and the losers −inf, so one pass with the band's own threshold keeps the k.
+  // Overwrites key; `chosen` may not alias band_pos_ or band_key_.
+  template <class Refine>
+  Index top_refining(double* key, Index n, Index k, double w, Index* chosen,
+                     Refine&& refine) noexcept {
+    if (k >= n) {
+      for (Index i = 0; i < n; ++i) chosen[i] = i;
+      return n;
+    }
+    constexpr double inf = std::numeric_limits<double>::infinity();
+    const double t = kth_largest(key, n, k);
+    const double top = t + w, bottom = t - w;
+    Index* band = band_pos_.data();
+    Index nb = 0;
+    for (Index i = 0; i < n; ++i) {  // branch-free: which side a key falls on is data
+      const double x = key[i];
+      const bool in = x <= top && x >= bottom;
+      band[nb] = i;
+      nb += Index(in);
+      key[i] = x > top ? inf : in ? x : -inf;
+    }
+    if (w > 0.0) refine(static_cast<const Index*>(band), nb);
+    // The band's keys are finite (so are all keys, see select_refining): the winners
+    // outside it are the +inf ones, and the band supplies the rest by its own threshold.
+    double* bkey = band_key_.data();
+    Index above = 0;
+    for (Index i = 0; i < n; ++i) above += Index(key[i] == inf);
+    for (Index j = 0; j < nb; ++j) bkey[j] = key[band[j]];
+    const Index need = k - above;
+    BFA_ASSERT(need >= 1 && need <= nb);
+    const double t2 = kth_largest(bkey, nb, need);
+    Index above2 = 0;
+    for (Index j = 0; j < nb; ++j) above2 += Index(bkey[j] > t2);
+    Index equal_left = need - above2, c = 0;
+    for (Index i = 0; i < n; ++i) {
+      chosen[c] = i;
+      c += Index(wins(key[i], t2, equal_left));
+    }
+    return c;
+  }
+
   ViewLayout layout_;
   std::vector<double> alpha_;
   double beta_ = kDefaultBeta;
@@ -205,6 +340,10 @@ class HierarchicalSelector {
   std::vector<Index> survivor_;      // the M local survivors, ascending
   std::vector<double> global_key_;   // F of each survivor
   std::vector<Index> survivor_end_;  // V ends of each view's survivors in survivor_
+  std::vector<Index> band_pos_;      // select_refining: positions in a stage's band
+  std::vector<double> band_key_;     // their exact keys
+  std::vector<Index> band_;          // the positions a stage keeps
+  std::vector<Index> band_index_;    // global indices handed to `refine`
 };
 
 /// Options of the BFA++ selection from scores.
@@ -231,7 +370,23 @@ class Selector {
         selector_(layout, options.alpha, options.beta),
         s_(std::size_t(layout.num_tokens())),
         refined_(std::size_t(layout.num_tokens())),
-        inter_(std::size_t(layout.num_views())) {}
+        inter_(std::size_t(layout.num_views())) {
+    if constexpr (kFloatPass) {
+      if (options.saw.enabled) {
+        const std::size_t n = std::size_t(layout.num_tokens()), v = std::size_t(layout.num_views());
+        sf_.resize(n);
+        rf_.resize(n);
+        exact_.resize(n);
+        targets_.resize(n);
+        extremes_.resize(n);
+        values_.resize(n);
+        max_abs_.resize(v);
+        lo_.resize(v);
+        hi_.resize(v);
+        err_.resize(v);
+      }
+    }
+  }
 
   const ViewLayout& layout() const noexcept { return selector_.layout(); }
   const SelectionOptions& options() const noexcept { return options_; }
@@ -273,6 +428,7 @@ class Selector {
       s_[std::size_t(g)] = x;
       out.intra[std::size_t(g)] = Scalar(x);
     }
+    recomputed_ = 0;
     for (Index v = 0; v < V; ++v) {
       double x = double(inter[v]);
       if (BFA_UNLIKELY(!std::isfinite(x))) {
@@ -283,11 +439,17 @@ class Selector {
       inter_[std::size_t(v)] = x;
       out.inter[std::size_t(v)] = Scalar(x);
     }
-    saw_.apply(s_.data(), refined_.data());
+    if (!float_pass(out)) {
+      saw_.apply(s_.data(), refined_.data());
+      selector_.select(refined_.data(), inter_.data(), out.kept.data(), out.kept_per_view.data());
+    }
     for (Index g = 0; g < N; ++g) out.refined[std::size_t(g)] = Scalar(refined_[std::size_t(g)]);
-    selector_.select(refined_.data(), inter_.data(), out.kept.data(), out.kept_per_view.data());
     out.replaced_nonfinite = replaced;
   }
+
+  /// How many tokens the last `select` summed in double (Selector<float> with SAW: the
+  /// float pass's extremes and the tokens near a threshold; otherwise every token).
+  Index recomputed() const noexcept { return recomputed_; }
 
   /// Allocating convenience.
   BasicSelection<Scalar> select(const Scalar* intra, const Scalar* inter) {
@@ -297,6 +459,170 @@ class Selector {
   }
 
  private:
+  // Selector<float> sums SAW in float first (twice the lanes per instruction), then in
+  // double only where the float error bound leaves a decision open; the selection is
+  // that of the double sums, bit for bit (docs/semantics.md).
+  static constexpr bool kFloatPass = std::is_same_v<Scalar, float>;
+
+  // The float pass: R in float, the exact extremes of each view, Ŝ from them, then the
+  // refining selection. False (nothing done) where it does not apply: Selector<double>,
+  // SAW off, or scores large enough that a float sum could overflow.
+  bool float_pass(BasicSelection<Scalar>& out) noexcept {
+    if constexpr (!kFloatPass) {
+      (void)out;
+      recomputed_ = layout().num_tokens();
+      return false;
+    } else {
+      if (!options_.saw.enabled) {
+        recomputed_ = layout().num_tokens();
+        return false;
+      }
+      const ViewLayout& L = layout();
+      const Index V = L.num_views();
+      for (Index v = 0; v < V; ++v) {
+        const Index off = L.offset(v), n = L.view_size(v);
+        double m = 0.0;
+        for (Index i = 0; i < n; ++i) {
+          const double x = s_[std::size_t(off + i)];
+          sf_[std::size_t(off + i)] = float(x);
+          m = std::max(m, std::abs(x));
+        }
+        if (!(m * saw_.max_kernel_sum(v) < 1e36)) {
+          recomputed_ = L.num_tokens();
+          return false;
+        }
+        max_abs_[std::size_t(v)] = m;
+      }
+      saw_.weigh_float(sf_.data(), rf_.data());
+      // The exact min and max of each view's R: the true extremes lie within 2E of the
+      // float ones, so they are among the tokens recomputed here, and every other token
+      // (float R more than 2E inside) is strictly between them. The mixed R (exact and
+      // float) therefore has the exact min and max, and its normalisation is the exact
+      // formula with the exact extremes.
+      Index c = 0;
+      for (Index v = 0; v < V; ++v) {
+        const Index off = L.offset(v), n = L.view_size(v);
+        const float* rf = rf_.data() + off;
+        double* r = refined_.data() + off;
+        double fmn = double(rf[0]), fmx = fmn;
+        for (Index i = 0; i < n; ++i) {
+          const double x = double(rf[i]);
+          r[i] = x;
+          fmn = std::min(fmn, x);
+          fmx = std::max(fmx, x);
+        }
+        std::fill(exact_.begin() + off, exact_.begin() + off + n, 0);
+        const double e = saw_.float_error_bound(v, max_abs_[std::size_t(v)]);
+        err_[std::size_t(v)] = e;
+        for (Index i = 0; i < n; ++i)
+          if (r[i] >= fmx - 2.0 * e || r[i] <= fmn + 2.0 * e) extremes_[std::size_t(c++)] = off + i;
+      }
+      make_exact(extremes_.data(), c, /*normalized=*/false);
+      for (Index v = 0, j = 0; v < V; ++v) {
+        const Index off = L.offset(v), n = L.view_size(v);
+        double mn = std::numeric_limits<double>::infinity(), mx = -mn;
+        for (; j < c && extremes_[std::size_t(j)] < off + n; ++j) {
+          const double x = refined_[std::size_t(extremes_[std::size_t(j)])];
+          mn = std::min(mn, x);
+          mx = std::max(mx, x);
+        }
+        lo_[std::size_t(v)] = mn;
+        hi_[std::size_t(v)] = mx;
+        normalize_exactly(v, refined_.data() + off, n);
+        err_[std::size_t(v)] = normalized_error(v, err_[std::size_t(v)]);
+      }
+      selector_.select_refining(
+          refined_.data(), inter_.data(), err_.data(),
+          [this](const Index* g, Index count) { make_exact(g, count, /*normalized=*/true); },
+          out.kept.data(), out.kept_per_view.data());
+      return true;
+    }
+  }
+
+  // Bound on |Ŝ − exact Ŝ| of view v's float entries, from the bound e on R, plus the
+  // rounding of the normalisation itself.
+  double normalized_error(Index v, double e) const noexcept {
+    const double mn = lo_[std::size_t(v)], mx = hi_[std::size_t(v)];
+    const double eps = 4.0 * std::numeric_limits<double>::epsilon();
+    switch (options_.saw.normalization) {
+      case Normalization::minmax:
+        if (!(mx > mn)) return 0.0;  // every Ŝ is 1
+        return e / (mx - mn) * (1.0 + eps) + eps * (1.0 + (std::abs(mn) + std::abs(mx)) / (mx - mn));
+      case Normalization::max:
+        if (!(mx > 0.0)) return 0.0;
+        return e / mx * (1.0 + eps) + eps * (1.0 + std::abs(mn) / mx);
+      case Normalization::none:
+        break;
+    }
+    return e + eps * std::max(std::abs(mn), std::abs(mx));
+  }
+
+  // Replaces the listed entries of refined_ (global indices, ascending) by their double
+  // R, normalised with the view's exact extremes when `normalized`. The tokens of all
+  // views go to SpatialWeighting::exact_weights in one batch; a view asked for more than
+  // a quarter of its tokens is summed whole by the double kernel instead.
+  void make_exact(const Index* g, Index count, bool normalized) noexcept {
+    if constexpr (kFloatPass) {
+      const ViewLayout& L = layout();
+      Index c = 0, j = 0;
+      while (j < count) {
+        const Index v = L.view_of(g[j]), off = L.offset(v), n = L.view_size(v), first = c;
+        for (; j < count && g[j] < off + n; ++j)
+          if (!exact_[std::size_t(g[j])]) targets_[std::size_t(c++)] = g[j];
+        if (4 * (c - first) > n) {
+          c = first;
+          saw_.weigh(v, s_.data() + off, values_.data());
+          for (Index i = 0; i < n; ++i)
+            if (!exact_[std::size_t(off + i)]) set_exact(v, off + i, values_[std::size_t(i)], normalized);
+        }
+      }
+      saw_.exact_weights(s_.data(), targets_.data(), c, values_.data());
+      for (Index i = 0; i < c; ++i) {
+        const Index t = targets_[std::size_t(i)];
+        set_exact(L.view_of(t), t, values_[std::size_t(i)], normalized);
+      }
+    } else {
+      (void)g;
+      (void)count;
+      (void)normalized;
+    }
+  }
+
+  void set_exact(Index v, Index g, double r, bool normalized) noexcept {
+    refined_[std::size_t(g)] = normalized ? normalized_value(v, r) : r;
+    exact_[std::size_t(g)] = 1;
+    ++recomputed_;
+  }
+
+  // normalized_value over a whole view, the mode decided once.
+  void normalize_exactly(Index v, double* r, Index n) const noexcept {
+    const double mn = lo_[std::size_t(v)], mx = hi_[std::size_t(v)];
+    const Normalization mode = options_.saw.normalization;
+    if (mode == Normalization::none) return;
+    if (mode == Normalization::minmax ? !(mx > mn) : !(mx > 0.0)) {
+      std::fill(r, r + n, 1.0);
+    } else if (mode == Normalization::minmax) {
+      const double range = mx - mn;
+      for (Index i = 0; i < n; ++i) r[i] = (r[i] - mn) / range;
+    } else {
+      for (Index i = 0; i < n; ++i) r[i] = r[i] / mx;
+    }
+  }
+
+  // Ŝ of an exact R, exactly as `normalize` computes it from the view's extremes.
+  double normalized_value(Index v, double x) const noexcept {
+    const double mn = lo_[std::size_t(v)], mx = hi_[std::size_t(v)];
+    switch (options_.saw.normalization) {
+      case Normalization::minmax:
+        return mx > mn ? (x - mn) / (mx - mn) : 1.0;
+      case Normalization::max:
+        return mx > 0.0 ? x / mx : 1.0;
+      case Normalization::none:
+        break;
+    }
+    return x;
+  }
+
   [[noreturn]] void fail_nonfinite(const char* what, Index i, double x) const {
     if (std::string(what) == "S_intra") {
       const TokenPosition p = layout().locate(i);
@@ -312,6 +638,15 @@ class Selector {
   SpatialWeighting saw_;
   HierarchicalSelector selector_;
   std::vector<double> s_, refined_, inter_;
+  Index recomputed_ = 0;
+  // The float pass (Selector<float> with SAW on), all sized at construction.
+  std::vector<float> sf_, rf_;             // scores and R in float
+  std::vector<unsigned char> exact_;       // 1 where refined_ holds the double value
+  std::vector<Index> targets_;             // tokens to sum in double
+  std::vector<Index> extremes_;            // candidates for the min and max of R
+  std::vector<double> values_;             // their double R
+  std::vector<double> max_abs_, lo_, hi_;  // per view: max |S|, exact min and max of R
+  std::vector<double> err_;                // per view: bound on |Ŝ − exact Ŝ|
 };
 
 extern template class Selector<float>;

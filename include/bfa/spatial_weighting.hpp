@@ -138,16 +138,34 @@ class SpatialWeighting {
   /// Requires options().enabled.
   void weigh_float(const float* s, float* r) const noexcept { weigh_all<float>(s, r); }
 
-  /// The double R[n] (the bits of `apply` before normalisation) of `count` targets of
-  /// view v, from the view's N_v double scores. O(N_v) per target; several targets are
-  /// summed side by side. Requires options().enabled.
-  void exact_weights(Index v, const double* s, const Index* targets, Index count,
-                     double* out) const noexcept {
-    const GridKernels& k = grids_[view_grid_[std::size_t(v)]];
-    Index i = 0;
-    for (; i + 8 <= count; i += 8) exact_block<8>(k, s, targets + i, out + i);
-    for (; i + 4 <= count; i += 4) exact_block<4>(k, s, targets + i, out + i);
-    for (; i < count; ++i) exact_block<1>(k, s, targets + i, out + i);
+  /// The double R (the bits of `apply` before normalisation) of `count` tokens, given by
+  /// global index in any order, from all N double scores: out[j] is R of token g[j].
+  /// O(N_v) per token; up to 8 tokens on one grid (of any views) are summed side by side,
+  /// so a batch costs little more than one token. Requires options().enabled.
+  void exact_weights(const double* s, const Index* g, Index count, double* out) const noexcept {
+    Index j = 0;
+    while (j < count) {
+      const std::size_t grid = view_grid_[std::size_t(layout_.view_of(g[j]))];
+      Index e = j + 1;  // a run of tokens on the same grid, at most 8
+      while (e < count && e - j < 8 && view_grid_[std::size_t(layout_.view_of(g[e]))] == grid) ++e;
+      const GridKernels& k = grids_[grid];
+      switch (e - j) {
+        case 8: case 7: case 6: case 5:
+          exact_block<8>(k, s, g + j, e - j, out + j); break;
+        case 4: case 3:
+          exact_block<4>(k, s, g + j, e - j, out + j); break;
+        case 2:
+          exact_block<2>(k, s, g + j, 2, out + j); break;
+        default:
+          exact_block<1>(k, s, g + j, 1, out + j); break;
+      }
+      j = e;
+    }
+  }
+
+  /// max over targets n of Σ_i 1/(d_ni + ε) on view v's grid. Requires options().enabled.
+  double max_kernel_sum(Index v) const noexcept {
+    return grids_[view_grid_[std::size_t(v)]].max_kernel_sum;
   }
 
   /// A bound on |R_float[n] − R_double[n]| for every target of view v, given the largest
@@ -276,35 +294,40 @@ class SpatialWeighting {
       return k.f;
   }
 
-  // NB targets of one view summed side by side (independent chains hide the latency of
-  // the multiply-adds), each exactly as the packet kernel sums its lane: source (rs, cs)
-  // meets target (rt, ct) through entry cs − ct + W − 1 of mirrored row |rt − rs|.
+  // `count` ≤ NB tokens on one grid summed side by side (independent chains hide the
+  // latency of the multiply-adds; unused chains repeat the first token), each exactly as
+  // the packet kernel sums its lane: source (rs, cs) meets target (rt, ct) through entry
+  // cs − ct + W − 1 of mirrored row |rt − rs|.
   template <int NB>
-  static void exact_block(const GridKernels& k, const double* s, const Index* targets,
-                          double* out) noexcept {
+  void exact_block(const GridKernels& k, const double* s, const Index* g, Index count,
+                   double* out) const noexcept {
     const Index w = k.grid.cols, span = 2 * w - 1;
+    const double* src[NB];
     Index tr[NB], tc[NB];
     double acc[NB];
     for (int j = 0; j < NB; ++j) {
-      tr[j] = targets[j] / w;
-      tc[j] = targets[j] % w;
+      const Index t = g[j < count ? j : 0];
+      const Index v = layout_.view_of(t), n = t - layout_.offset(v);
+      src[j] = s + layout_.offset(v);
+      tr[j] = n / w;
+      tc[j] = n % w;
       acc[j] = 0.0;
     }
     for (Index rs = 0; rs < k.grid.rows; ++rs) {
       const double* row[NB];
       for (int j = 0; j < NB; ++j)
         row[j] = k.mirror.data() + std::abs(tr[j] - rs) * span + (w - 1) - tc[j];
-      const double* x = s + rs * w;
+      const Index first = rs * w;
       for (Index cs = 0; cs < w; ++cs)
         for (int j = 0; j < NB; ++j) {
 #ifdef EIGEN_VECTORIZE_FMA
-          acc[j] = std::fma(x[cs], row[j][cs], acc[j]);
+          acc[j] = std::fma(src[j][first + cs], row[j][cs], acc[j]);
 #else
-          acc[j] = acc[j] + x[cs] * row[j][cs];
+          acc[j] = acc[j] + src[j][first + cs] * row[j][cs];
 #endif
         }
     }
-    for (int j = 0; j < NB; ++j) out[j] = acc[j];
+    for (Index j = 0; j < count; ++j) out[j] = acc[j];
   }
 
   // The tiled kernel in T (double for the contract's R, float for the fast first pass).
