@@ -54,6 +54,25 @@ if(TARGET bfa_cli)
   target_compile_definitions(bfa_cli_pipeline_tests PRIVATE BFA_CLI_PATH="$<TARGET_FILE:bfa_cli>")
   add_dependencies(bfa_cli_pipeline_tests bfa_cli)
 endif()
+# The kernels with an AVX-512 path (SAW, the float pass, the k-th largest) again, built
+# for this machine's instruction set: the suite above is built for the baseline ISA, so
+# without this only their portable paths would be tested. Its own copy of the library's
+# instantiations, compiled alike (one instruction set per program: Eigen's alignment
+# depends on it).
+include(CheckCXXCompilerFlag)
+check_cxx_compiler_flag(-march=native BFA_HAS_MARCH_NATIVE)
+option(BFA_NATIVE_TESTS "Also build the vector-kernel tests with -march=native" ON)
+if(BFA_NATIVE_TESTS AND BFA_HAS_MARCH_NATIVE AND NOT BFA_NATIVE)
+  add_executable(bfa_native_tests spatial_weighting_test.cpp selection_test.cpp
+                                  ${PROJECT_SOURCE_DIR}/src/instantiations.cpp)
+  target_include_directories(bfa_native_tests PRIVATE ${PROJECT_SOURCE_DIR}/include
+                                                      ${CMAKE_CURRENT_SOURCE_DIR})
+  target_link_libraries(bfa_native_tests PRIVATE Eigen3::Eigen Threads::Threads GTest::gtest
+                                                 GTest::gtest_main bfa_project_options)
+  # GCC 12 warns on uninitialised values inside its own AVX-512 intrinsics headers.
+  target_compile_options(bfa_native_tests PRIVATE -march=native -Wno-maybe-uninitialized)
+  gtest_discover_tests(bfa_native_tests DISCOVERY_MODE PRE_TEST TEST_PREFIX "native.")
+endif()
 bfa_add_test(bfa_strategy_tests strategies_test.cpp synthetic_test.cpp)
 bfa_add_test(bfa_quality_tests quality_test.cpp)
 target_link_libraries(bfa_quality_tests PRIVATE nlohmann_json::nlohmann_json)

@@ -164,6 +164,35 @@ TEST(Selector, FloatPassRecomputesFewTokensAtVlaShapes) {
   }
 }
 
+TEST(KthLargest, MatchesASortOnTiesInfinitiesAndSignedZeros) {
+  // detail::kth_largest (vector quickselect, std::nth_element below 65 keys or without
+  // AVX-512) against a full sort, for every k of small sizes and sampled k of large ones.
+  std::mt19937_64 rng(91);
+  std::uniform_real_distribution<double> unit(0.0, 1.0);
+  const double inf = std::numeric_limits<double>::infinity();
+  for (int trial = 0; trial < 300; ++trial) {
+    const Index n = trial < 100 ? 1 + trial : 1 + Index(rng() % 3000);
+    std::vector<double> keys(static_cast<std::size_t>(n));
+    const int kind = trial % 6;
+    for (double& x : keys) {
+      x = unit(rng);
+      if (kind == 1) x = double(rng() % 5);                              // heavy ties
+      if (kind == 2) x = 0.5;                                             // all equal
+      if (kind == 3) x = rng() % 4 == 0 ? (rng() % 2 ? inf : -inf) : x;   // infinities
+      if (kind == 4) x = rng() % 2 ? 0.0 : -0.0;                          // signed zeros
+      if (kind == 5) x = 1.0 + double(rng() % 3) * 1e-16;                 // ulps apart
+    }
+    std::vector<double> sorted = keys;
+    std::sort(sorted.begin(), sorted.end(), std::greater<double>());
+    std::vector<double> a(keys.size() + 8), b(a.size()), c(a.size());
+    for (Index k = 1; k <= n; k += (n < 200 ? 1 : 1 + Index(rng() % 97))) {
+      std::copy(keys.begin(), keys.end(), a.begin());
+      const double got = detail::kth_largest(a.data(), n, k, b.data(), c.data());
+      ASSERT_EQ(got, sorted[std::size_t(k - 1)]) << "trial " << trial << " n " << n << " k " << k;
+    }
+  }
+}
+
 TEST(Selector, CountsFollowTheFormulaAndNotTheScores) {
   const ViewLayout layout = ViewLayout::uniform(3, 16, 16);  // pi0
   SelectionOptions o;                                        // paper defaults

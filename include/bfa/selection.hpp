@@ -16,6 +16,7 @@
 #include <type_traits>
 #include <vector>
 
+#include "bfa/detail/kth_largest.hpp"
 #include "bfa/error.hpp"
 #include "bfa/layout.hpp"
 #include "bfa/spatial_weighting.hpp"
@@ -91,7 +92,9 @@ class HierarchicalSelector {
               " local survivors, beta=", beta, "); lower alpha or beta");
     const std::size_t n = std::size_t(layout.num_tokens());
     key_.resize(n);
-    scratch_.resize(n);
+    scratch_.resize(n + std::size_t(detail::kKthSlack));
+    scratch_b_.resize(n + std::size_t(detail::kKthSlack));
+    scratch_c_.resize(n + std::size_t(detail::kKthSlack));
     survivor_.resize(n);
     global_key_.resize(n);
     survivor_end_.resize(std::size_t(V));
@@ -149,11 +152,14 @@ class HierarchicalSelector {
     for (Index v = 0; v < V; ++v) {
       const Index end = survivor_end_[std::size_t(v)];
       Index count = 0;
+      // Branch-free (which keys win is data, not a pattern): every index is written and
+      // only a winner advances; once `kept` is full the writes go to a spill.
+      Index spill = 0;
       for (Index j = begin; j < end; ++j) {
-        if (wins(global_key_[std::size_t(j)], threshold, equal_left)) {
-          kept[c++] = survivor_[std::size_t(j)];
-          ++count;
-        }
+        *(c < k_ ? kept + c : &spill) = survivor_[std::size_t(j)];
+        const Index win = Index(wins(global_key_[std::size_t(j)], threshold, equal_left));
+        c += win;
+        count += win;
       }
       kept_per_view[v] = count;
       begin = end;
@@ -227,11 +233,10 @@ class HierarchicalSelector {
  private:
   // The k-th largest of key[0..n) (1 <= k <= n), from a selection on a copy.
   double kth_largest(const double* key, Index n, Index k) noexcept {
+    if (k == n) return *std::min_element(key, key + n);
     double* tmp = scratch_.data();
     std::copy(key, key + n, tmp);
-    if (k == n) return *std::min_element(tmp, tmp + n);
-    std::nth_element(tmp, tmp + (k - 1), tmp + n, std::greater<double>());
-    return tmp[k - 1];
+    return detail::kth_largest(tmp, n, k, scratch_b_.data(), scratch_c_.data());
   }
 
   // Writes the global indices (base + i) of the k best of key[0..n), ascending, to out;
@@ -245,14 +250,19 @@ class HierarchicalSelector {
     const double threshold = kth_largest(key, n, k);
     Index above = 0;
     for (Index i = 0; i < n; ++i) above += key[i] > threshold;
+    // Branch-free: every index is written, a winner advances (k < n, so out[k] exists:
+    // out has room for the view's n).
     Index equal_left = k - above, c = 0;
-    for (Index i = 0; i < n; ++i)
-      if (wins(key[i], threshold, equal_left)) out[c++] = base + i;
+    for (Index i = 0; i < n; ++i) {
+      out[c] = base + i;
+      c += Index(wins(key[i], threshold, equal_left));
+    }
     return c;
   }
 
   // In a pass in ascending index order: a key above the threshold is kept, and so are
-  // the first `equal_left` keys equal to it.
+  // the first `equal_left` keys equal to it. (Written with branches: a branch-free form
+  // chains every key through equal_left and measured 10-30% slower.)
   static bool wins(double key, double threshold, Index& equal_left) noexcept {
     if (key > threshold) return true;
     if (key == threshold && equal_left > 0) {
@@ -337,6 +347,7 @@ class HierarchicalSelector {
   Index k_ = 0;
   std::vector<double> key_;          // one view's local keys
   std::vector<double> scratch_;      // a copy of keys for the k-th largest
+  std::vector<double> scratch_b_, scratch_c_;  // its partition buffers
   std::vector<Index> survivor_;      // the M local survivors, ascending
   std::vector<double> global_key_;   // F of each survivor
   std::vector<Index> survivor_end_;  // V ends of each view's survivors in survivor_
@@ -374,11 +385,10 @@ class Selector {
     if constexpr (kFloatPass) {
       if (options.saw.enabled) {
         const std::size_t n = std::size_t(layout.num_tokens()), v = std::size_t(layout.num_views());
-        sf_.resize(n);
         rf_.resize(n);
         exact_.resize(n);
         targets_.resize(n);
-        extremes_.resize(n);
+        extremes_.resize(n + 1);  // one past: the branch-free scan writes before it counts
         values_.resize(n);
         max_abs_.resize(v);
         lo_.resize(v);
@@ -418,15 +428,22 @@ class Selector {
               " (make it with make_result())");
     Index replaced = 0;
     const Index N = layout().num_tokens(), V = layout().num_views();
-    for (Index g = 0; g < N; ++g) {
-      double x = double(intra[g]);
-      if (BFA_UNLIKELY(!std::isfinite(x))) {
-        if (options_.strict) fail_nonfinite("S_intra", g, x);
-        x = 0.0;
-        ++replaced;
+    using Array = Eigen::Array<Scalar, Eigen::Dynamic, 1>;
+    const Eigen::Map<const Array> in(intra, N);
+    if (BFA_LIKELY(in.allFinite())) {  // vectorised check and copies
+      Eigen::Map<Eigen::ArrayXd>(s_.data(), N) = in.template cast<double>();
+      Eigen::Map<Array>(out.intra.data(), N) = in;
+    } else {
+      for (Index g = 0; g < N; ++g) {
+        double x = double(intra[g]);
+        if (!std::isfinite(x)) {
+          if (options_.strict) fail_nonfinite("S_intra", g, x);
+          x = 0.0;
+          ++replaced;
+        }
+        s_[std::size_t(g)] = x;
+        out.intra[std::size_t(g)] = Scalar(x);
       }
-      s_[std::size_t(g)] = x;
-      out.intra[std::size_t(g)] = Scalar(x);
     }
     recomputed_ = 0;
     for (Index v = 0; v < V; ++v) {
@@ -443,7 +460,8 @@ class Selector {
       saw_.apply(s_.data(), refined_.data());
       selector_.select(refined_.data(), inter_.data(), out.kept.data(), out.kept_per_view.data());
     }
-    for (Index g = 0; g < N; ++g) out.refined[std::size_t(g)] = Scalar(refined_[std::size_t(g)]);
+    Eigen::Map<Array>(out.refined.data(), N) =
+        Eigen::Map<const Eigen::ArrayXd>(refined_.data(), N).template cast<Scalar>();
     out.replaced_nonfinite = replaced;
   }
 
@@ -479,21 +497,18 @@ class Selector {
       }
       const ViewLayout& L = layout();
       const Index V = L.num_views();
+      using ArrayF = Eigen::Array<float, Eigen::Dynamic, 1>;
+      using ArrayD = Eigen::Array<double, Eigen::Dynamic, 1>;
       for (Index v = 0; v < V; ++v) {
         const Index off = L.offset(v), n = L.view_size(v);
-        double m = 0.0;
-        for (Index i = 0; i < n; ++i) {
-          const double x = s_[std::size_t(off + i)];
-          sf_[std::size_t(off + i)] = float(x);
-          m = std::max(m, std::abs(x));
-        }
+        const double m = double(Eigen::Map<const ArrayF>(out.intra.data() + off, n).abs().maxCoeff());
         if (!(m * saw_.max_kernel_sum(v) < 1e36)) {
           recomputed_ = L.num_tokens();
           return false;
         }
         max_abs_[std::size_t(v)] = m;
       }
-      saw_.weigh_float(sf_.data(), rf_.data());
+      saw_.weigh_float(out.intra.data(), rf_.data());  // the scores, non-finite ones 0
       // The exact min and max of each view's R: the true extremes lie within 2E of the
       // float ones, so they are among the tokens recomputed here, and every other token
       // (float R more than 2E inside) is strictly between them. The mixed R (exact and
@@ -502,20 +517,18 @@ class Selector {
       Index c = 0;
       for (Index v = 0; v < V; ++v) {
         const Index off = L.offset(v), n = L.view_size(v);
-        const float* rf = rf_.data() + off;
+        const Eigen::Map<const ArrayF> rf(rf_.data() + off, n);
         double* r = refined_.data() + off;
-        double fmn = double(rf[0]), fmx = fmn;
-        for (Index i = 0; i < n; ++i) {
-          const double x = double(rf[i]);
-          r[i] = x;
-          fmn = std::min(fmn, x);
-          fmx = std::max(fmx, x);
-        }
+        Eigen::Map<ArrayD>(r, n) = rf.template cast<double>();
+        const double fmn = double(rf.minCoeff()), fmx = double(rf.maxCoeff());
         std::fill(exact_.begin() + off, exact_.begin() + off + n, 0);
         const double e = saw_.float_error_bound(v, max_abs_[std::size_t(v)]);
         err_[std::size_t(v)] = e;
-        for (Index i = 0; i < n; ++i)
-          if (r[i] >= fmx - 2.0 * e || r[i] <= fmn + 2.0 * e) extremes_[std::size_t(c++)] = off + i;
+        const double top = fmx - 2.0 * e, bottom = fmn + 2.0 * e;
+        for (Index i = 0; i < n; ++i) {  // branch-free
+          extremes_[std::size_t(c)] = off + i;
+          c += Index((r[i] >= top) | (r[i] <= bottom));
+        }
       }
       make_exact(extremes_.data(), c, /*normalized=*/false);
       for (Index v = 0, j = 0; v < V; ++v) {
@@ -640,7 +653,7 @@ class Selector {
   std::vector<double> s_, refined_, inter_;
   Index recomputed_ = 0;
   // The float pass (Selector<float> with SAW on), all sized at construction.
-  std::vector<float> sf_, rf_;             // scores and R in float
+  std::vector<float> rf_;                  // R in float
   std::vector<unsigned char> exact_;       // 1 where refined_ holds the double value
   std::vector<Index> targets_;             // tokens to sum in double
   std::vector<Index> extremes_;            // candidates for the min and max of R
