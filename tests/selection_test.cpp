@@ -147,7 +147,7 @@ TEST(Selector, FloatSelectorReturnsTheDoubleSelectionBitForBit) {
 
 TEST(Selector, FloatPassRecomputesFewTokensAtVlaShapes) {
   // At pi0 and RDT shapes with scores spread over (0, 1), the float bound leaves only a
-  // handful of decisions open: the extremes of each view plus a few near the thresholds.
+  // handful of decisions open (often none: then not even the extremes are summed).
   std::mt19937_64 rng(81);
   for (const auto& [views, side] : {std::pair<Index, Index>{3, 16}, {3, 27}, {6, 27}}) {
     const ViewLayout layout = ViewLayout::uniform(views, side, side);
@@ -156,7 +156,6 @@ TEST(Selector, FloatPassRecomputesFewTokensAtVlaShapes) {
     const std::vector<float> intra(d.begin(), d.end());
     const std::vector<float> inter{0.9f, 0.4f, 0.6f, 0.7f, 0.3f, 0.5f};
     const Selection r = s.select(intra.data(), inter.data());
-    EXPECT_GE(s.recomputed(), 2 * views);  // at least the min and max of every view
     EXPECT_LT(s.recomputed(), layout.num_tokens() / 20) << views << " x " << side;
     Selector<double> ds(layout, SelectionOptions{});
     const std::vector<double> inter_d(inter.begin(), inter.begin() + views);

@@ -319,15 +319,16 @@ class HierarchicalSelector {
       nb += Index(in);
       key[i] = x > top ? inf : in ? x : -inf;
     }
-    if (w > 0.0) refine(static_cast<const Index*>(band), nb);
     // The band's keys are finite (so are all keys, see select_refining): the winners
     // outside it are the +inf ones, and the band supplies the rest by its own threshold.
-    double* bkey = band_key_.data();
+    // When the band's every key wins, their exact values change nothing.
     Index above = 0;
     for (Index i = 0; i < n; ++i) above += Index(key[i] == inf);
-    for (Index j = 0; j < nb; ++j) bkey[j] = key[band[j]];
     const Index need = k - above;
     BFA_ASSERT(need >= 1 && need <= nb);
+    if (w > 0.0 && need < nb) refine(static_cast<const Index*>(band), nb);
+    double* bkey = band_key_.data();
+    for (Index j = 0; j < nb; ++j) bkey[j] = key[band[j]];
     const double t2 = kth_largest(bkey, nb, need);
     Index above2 = 0;
     for (Index j = 0; j < nb; ++j) above2 += Index(bkey[j] > t2);
@@ -393,6 +394,11 @@ class Selector {
         max_abs_.resize(v);
         lo_.resize(v);
         hi_.resize(v);
+        flo_.resize(v);
+        fhi_.resize(v);
+        bound_.resize(v);
+        known_.resize(v);
+        extreme_r_.resize(n);
         err_.resize(v);
       }
     }
@@ -509,40 +515,33 @@ class Selector {
         max_abs_[std::size_t(v)] = m;
       }
       saw_.weigh_float(out.intra.data(), rf_.data());  // the scores, non-finite ones 0
-      // The exact min and max of each view's R: the true extremes lie within 2E of the
-      // float ones, so they are among the tokens recomputed here, and every other token
-      // (float R more than 2E inside) is strictly between them. The mixed R (exact and
-      // float) therefore has the exact min and max, and its normalisation is the exact
-      // formula with the exact extremes.
-      Index c = 0;
+      // Ŝ from the float R and the float extremes, with a bound on its distance to the
+      // exact Ŝ; the exact extremes are summed only for a view whose tokens must be made
+      // exact (ensure_extremes), or at once where the float range is too narrow to bound.
       for (Index v = 0; v < V; ++v) {
         const Index off = L.offset(v), n = L.view_size(v);
         const Eigen::Map<const ArrayF> rf(rf_.data() + off, n);
         double* r = refined_.data() + off;
         Eigen::Map<ArrayD>(r, n) = rf.template cast<double>();
-        const double fmn = double(rf.minCoeff()), fmx = double(rf.maxCoeff());
         std::fill(exact_.begin() + off, exact_.begin() + off + n, 0);
         const double e = saw_.float_error_bound(v, max_abs_[std::size_t(v)]);
-        err_[std::size_t(v)] = e;
-        const double top = fmx - 2.0 * e, bottom = fmn + 2.0 * e;
-        for (Index i = 0; i < n; ++i) {  // branch-free
-          extremes_[std::size_t(c)] = off + i;
-          c += Index((r[i] >= top) | (r[i] <= bottom));
+        bound_[std::size_t(v)] = e;
+        known_[std::size_t(v)] = 0;
+        const double a = double(rf.minCoeff()), b = double(rf.maxCoeff());
+        flo_[std::size_t(v)] = a;
+        fhi_[std::size_t(v)] = b;
+        const Normalization mode = options_.saw.normalization;
+        const bool narrow = mode == Normalization::minmax ? !(b - a > 8.0 * e)
+                            : mode == Normalization::max  ? !(b > 2.0 * e)
+                                                          : false;
+        if (narrow) {
+          ensure_extremes(v);
+          normalize_exactly(v, r, n);
+          err_[std::size_t(v)] = normalized_error(v, e);
+        } else {
+          normalize_with(mode, a, b, r, n);
+          err_[std::size_t(v)] = approximate_normalized_error(mode, a, b, e);
         }
-      }
-      make_exact(extremes_.data(), c, /*normalized=*/false);
-      for (Index v = 0, j = 0; v < V; ++v) {
-        const Index off = L.offset(v), n = L.view_size(v);
-        double mn = std::numeric_limits<double>::infinity(), mx = -mn;
-        for (; j < c && extremes_[std::size_t(j)] < off + n; ++j) {
-          const double x = refined_[std::size_t(extremes_[std::size_t(j)])];
-          mn = std::min(mn, x);
-          mx = std::max(mx, x);
-        }
-        lo_[std::size_t(v)] = mn;
-        hi_[std::size_t(v)] = mx;
-        normalize_exactly(v, refined_.data() + off, n);
-        err_[std::size_t(v)] = normalized_error(v, err_[std::size_t(v)]);
       }
       selector_.select_refining(
           refined_.data(), inter_.data(), err_.data(),
@@ -550,6 +549,67 @@ class Selector {
           out.kept.data(), out.kept_per_view.data());
       return true;
     }
+  }
+
+  // The exact min and max of view v's R, once per call: the true extremes lie within 2E
+  // of the float ones, so they are among the tokens summed in double here (which keep
+  // their exact values), and every other token is strictly between them.
+  void ensure_extremes(Index v) noexcept {
+    if (known_[std::size_t(v)]) return;
+    const ViewLayout& L = layout();
+    const Index off = L.offset(v), n = L.view_size(v);
+    const double e = bound_[std::size_t(v)];
+    const double top = fhi_[std::size_t(v)] - 2.0 * e, bottom = flo_[std::size_t(v)] + 2.0 * e;
+    const float* rf = rf_.data() + off;
+    Index c = 0;
+    for (Index i = 0; i < n; ++i) {  // branch-free
+      extremes_[std::size_t(c)] = off + i;
+      c += Index((double(rf[i]) >= top) | (double(rf[i]) <= bottom));
+    }
+    saw_.exact_weights(s_.data(), extremes_.data(), c, extreme_r_.data());
+    double mn = std::numeric_limits<double>::infinity(), mx = -mn;
+    for (Index j = 0; j < c; ++j) {
+      mn = std::min(mn, extreme_r_[std::size_t(j)]);
+      mx = std::max(mx, extreme_r_[std::size_t(j)]);
+    }
+    lo_[std::size_t(v)] = mn;
+    hi_[std::size_t(v)] = mx;
+    known_[std::size_t(v)] = 1;
+    for (Index j = 0; j < c; ++j) {
+      const Index g = extremes_[std::size_t(j)];
+      if (!exact_[std::size_t(g)]) set_exact(v, g, extreme_r_[std::size_t(j)], true);
+    }
+  }
+
+  // Ŝ of float R from the float extremes a, b (the view is not narrow).
+  static void normalize_with(Normalization mode, double a, double b, double* r, Index n) noexcept {
+    if (mode == Normalization::minmax) {
+      const double range = b - a;
+      for (Index i = 0; i < n; ++i) r[i] = (r[i] - a) / range;
+    } else if (mode == Normalization::max) {
+      for (Index i = 0; i < n; ++i) r[i] = r[i] / b;
+    }
+  }
+
+  // Bound on |Ŝ_float − exact Ŝ| when Ŝ_float uses the float extremes a, b and every
+  // float R (extremes included) is within e of its double value. minmax: the difference
+  // is (Δ₁(B − A) − (R − A)Δ₂)/((b − a)(B − A)) with |Δ₁|, |Δ₂| ≤ 2e and exact Ŝ in
+  // [0, 1], so at most 4e/(b − a). max: (δ₁B − Rδ₂)/(bB), at most e/b + |R|e/(b(b − e)).
+  // Plus a few roundings of both quotients.
+  static double approximate_normalized_error(Normalization mode, double a, double b,
+                                             double e) noexcept {
+    const double u = std::numeric_limits<double>::epsilon();
+    switch (mode) {
+      case Normalization::minmax:
+        return 4.0 * e / (b - a) * (1.0 + 8.0 * u) + 8.0 * u;
+      case Normalization::max: {
+        const double big = std::max(std::abs(a), std::abs(b)) + e;
+        return (e / b + big * e / (b * (b - e))) * (1.0 + 8.0 * u) + 8.0 * u * (1.0 + big / b);
+      }
+      case Normalization::none:
+        break;
+    }
+    return e * (1.0 + 8.0 * u);
   }
 
   // Bound on |Ŝ − exact Ŝ| of view v's float entries, from the bound e on R, plus the
@@ -580,6 +640,7 @@ class Selector {
       Index c = 0, j = 0;
       while (j < count) {
         const Index v = L.view_of(g[j]), off = L.offset(v), n = L.view_size(v), first = c;
+        if (normalized) ensure_extremes(v);
         for (; j < count && g[j] < off + n; ++j)
           if (!exact_[std::size_t(g[j])]) targets_[std::size_t(c++)] = g[j];
         if (4 * (c - first) > n) {
@@ -607,19 +668,11 @@ class Selector {
     ++recomputed_;
   }
 
-  // normalized_value over a whole view, the mode decided once.
-  void normalize_exactly(Index v, double* r, Index n) const noexcept {
-    const double mn = lo_[std::size_t(v)], mx = hi_[std::size_t(v)];
-    const Normalization mode = options_.saw.normalization;
-    if (mode == Normalization::none) return;
-    if (mode == Normalization::minmax ? !(mx > mn) : !(mx > 0.0)) {
-      std::fill(r, r + n, 1.0);
-    } else if (mode == Normalization::minmax) {
-      const double range = mx - mn;
-      for (Index i = 0; i < n; ++i) r[i] = (r[i] - mn) / range;
-    } else {
-      for (Index i = 0; i < n; ++i) r[i] = r[i] / mx;
-    }
+  // normalized_value over the entries of view v (at r) not yet exact.
+  void normalize_exactly(Index v, double* r, Index n) noexcept {
+    const unsigned char* done = exact_.data() + layout().offset(v);
+    for (Index i = 0; i < n; ++i)
+      if (!done[i]) r[i] = normalized_value(v, r[i]);
   }
 
   // Ŝ of an exact R, exactly as `normalize` computes it from the view's extremes.
@@ -658,7 +711,10 @@ class Selector {
   std::vector<Index> targets_;             // tokens to sum in double
   std::vector<Index> extremes_;            // candidates for the min and max of R
   std::vector<double> values_;             // their double R
+  std::vector<double> extreme_r_;          // their double R
   std::vector<double> max_abs_, lo_, hi_;  // per view: max |S|, exact min and max of R
+  std::vector<double> flo_, fhi_, bound_;  // per view: float min and max of R, its bound E
+  std::vector<unsigned char> known_;       // per view: lo_ and hi_ are known this call
   std::vector<double> err_;                // per view: bound on |Ŝ − exact Ŝ|
 };
 

@@ -131,8 +131,8 @@ class SpatialWeighting {
     }
   }
 
-  /// R of every view in float: the same raster-order sums as `apply`, but of float
-  /// products in float (twice the lanes per instruction), no normalisation. Within
+  /// R of every view in float (twice the lanes per instruction): float products, each
+  /// source row summed on its own, then the rows; no normalisation. Within
   /// `float_error_bound` of the double R; `Selector<float>` ranks on these and recomputes
   /// in double, with `exact_weights`, every token whose rank the bound leaves open.
   /// Requires options().enabled.
@@ -169,16 +169,17 @@ class SpatialWeighting {
   }
 
   /// A bound on |R_float[n] − R_double[n]| for every target of view v, given the largest
-  /// |score| of the view. Each of the N_v float multiply-adds rounds at most twice
-  /// (unfused multiply and add) by at most u = 2⁻²⁴ of a partial sum, which is at most
-  /// Σ_i k_ni·|s_i| ≤ max|s|·max_n Σ_i k_ni; the float kernel values and the double sum
-  /// add a few more roundings, and flushed or subnormal floats at most 2⁻¹²⁶ per step.
+  /// |score| of the view. The float pass sums each source row (W terms) and then the H
+  /// row sums; every step rounds at most twice (unfused multiply and add) by at most
+  /// u = 2⁻²⁴ of a partial sum, and every partial sum is at most
+  /// Σ_i k_ni·|s_i| ≤ max|s|·max_n Σ_i k_ni. The float kernel values, the double sum's
+  /// own N_v steps and flushed or subnormal floats (at most 2⁻¹²⁶ per step) add the rest.
   /// Requires options().enabled.
   double float_error_bound(Index v, double max_abs_score) const noexcept {
     const GridKernels& k = grids_[view_grid_[std::size_t(v)]];
-    const double n = double(k.grid.size());
-    const double u = std::ldexp(1.0, -24);
-    return ((2.0 * n + 8.0) * u) * 1.01 * max_abs_score * k.max_kernel_sum +
+    const double n = double(k.grid.size()), steps = 2.0 * double(k.grid.rows + k.grid.cols) + 8.0;
+    const double u = std::ldexp(1.0, -24), ud = std::ldexp(1.0, -53);
+    return (steps * u * 1.01 + (2.0 * n + 8.0) * ud) * max_abs_score * k.max_kernel_sum +
            (2.0 * n + 8.0) * std::ldexp(1.0, -125);
   }
 
@@ -390,9 +391,14 @@ class SpatialWeighting {
         ct[j] = (first + j) % t.tiles_across * t.tile_cols;
         base[j] = t.windows.data() + ((rt[j] + h - 1) * span + ct[j] + w - 1) * kLanes;
       }
-      Packet acc[NT][VS];
+      // In double, each lane is one running sum over all sources (the contract's order).
+      // In float (only a first pass, see weigh_float), each source row is summed into a
+      // fresh register and added to a total at the row's end: the rounding error then
+      // grows with W + H instead of W·H (float_error_bound), at one add per row.
+      constexpr bool kRowSums = std::is_same_v<T, float>;
+      Packet acc[NT][VS], total[NT][VS];
       for (int j = 0; j < NT; ++j)
-        for (int v = 0; v < VS; ++v) acc[j][v] = ei::pset1<Packet>(T(0));
+        for (int v = 0; v < VS; ++v) acc[j][v] = total[j][v] = ei::pset1<Packet>(T(0));
       for (Index rs = 0; rs < h; ++rs) {
         const Index row = rs * span * kLanes;
         for (Index cs = 0; cs < w; ++cs) {
@@ -405,9 +411,17 @@ class SpatialWeighting {
             for (int v = 0; v < VS; ++v) acc[j][v] = ei::pmadd(b[v], k, acc[j][v]);
           }
         }
+        if constexpr (kRowSums) {
+          for (int j = 0; j < NT; ++j)
+            for (int v = 0; v < VS; ++v) {
+              total[j][v] = ei::padd(total[j][v], acc[j][v]);
+              acc[j][v] = ei::pset1<Packet>(T(0));
+            }
+        }
       }
       for (int j = 0; j < NT; ++j)
-        for (int v = 0; v < VS; ++v) store_tile(t, acc[j][v], rt[j], ct[j], dst[v]);
+        for (int v = 0; v < VS; ++v)
+          store_tile(t, kRowSums ? total[j][v] : acc[j][v], rt[j], ct[j], dst[v]);
     }
 
     // Loads each window once into a register for all VS views. Left alone, GCC folds
