@@ -70,7 +70,8 @@ if(BFA_NATIVE_TESTS AND BFA_HAS_MARCH_NATIVE AND NOT BFA_NATIVE)
   target_link_libraries(bfa_native_tests PRIVATE Eigen3::Eigen Threads::Threads GTest::gtest
                                                  GTest::gtest_main bfa_project_options)
   # GCC 12 warns on uninitialised values inside its own AVX-512 intrinsics headers.
-  target_compile_options(bfa_native_tests PRIVATE -march=native -Wno-maybe-uninitialized)
+  target_compile_options(bfa_native_tests PRIVATE -march=native -Wno-uninitialized
+                                                 -Wno-maybe-uninitialized)
   gtest_discover_tests(bfa_native_tests DISCOVERY_MODE PRE_TEST TEST_PREFIX "native.")
 endif()
 bfa_add_test(bfa_strategy_tests strategies_test.cpp synthetic_test.cpp)
