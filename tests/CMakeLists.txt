@@ -56,15 +56,15 @@ if(TARGET bfa_cli)
 endif()
 # The kernels with an AVX-512 path (SAW, the float pass, the k-th largest) again, built
 # for this machine's instruction set: the suite above is built for the baseline ISA, so
-# without this only their portable paths would be tested. Its own copy of the library's
-# instantiations, compiled alike (one instruction set per program: Eigen's alignment
-# depends on it).
+# without this only their portable paths would be tested. It does not link the library:
+# it has its own instantiations of the selection, compiled alike (one instruction set per
+# program: Eigen's alignment depends on it).
 include(CheckCXXCompilerFlag)
 check_cxx_compiler_flag(-march=native BFA_HAS_MARCH_NATIVE)
 option(BFA_NATIVE_TESTS "Also build the vector-kernel tests with -march=native" ON)
 if(BFA_NATIVE_TESTS AND BFA_HAS_MARCH_NATIVE AND NOT BFA_NATIVE)
   add_executable(bfa_native_tests spatial_weighting_test.cpp selection_test.cpp
-                                  ${PROJECT_SOURCE_DIR}/src/instantiations.cpp)
+                                  native_instantiations.cpp)
   target_include_directories(bfa_native_tests PRIVATE ${PROJECT_SOURCE_DIR}/include
                                                       ${CMAKE_CURRENT_SOURCE_DIR})
   target_link_libraries(bfa_native_tests PRIVATE Eigen3::Eigen Threads::Threads GTest::gtest
