@@ -102,15 +102,32 @@ TEST(Selector, FloatSelectorReturnsTheDoubleSelectionBitForBit) {
         const Index rr = std::min(r, g.rows - 1 - r), cc = std::min(c, g.cols - 1 - c);
         double x = unit(rng);
         switch (kind) {
-          case 1: x = double(rng() % 4) / 4.0; break;                 // heavy ties
-          case 2: x = 0.25 + 0.125 * double((rr * 7 + cc * 3) % 4); break;  // symmetric
-          case 3: x = base; break;                                    // constant view
-          case 4: x = n == g.size() / 2 ? 1.0 : 0.0; break;           // one hot
-          case 5: x = 0.5 + 1e-7 * unit(rng); break;                  // near-constant
-          case 6: x = 2.0 * x - 1.0; break;                           // signed
-          case 7: x *= 1e25; break;                                   // huge
-          case 8: x *= 1e-30; break;                                  // tiny
-          default: break;
+          case 1:
+            x = double(rng() % 4) / 4.0;
+            break;  // heavy ties
+          case 2:
+            x = 0.25 + 0.125 * double((rr * 7 + cc * 3) % 4);
+            break;  // symmetric
+          case 3:
+            x = base;
+            break;  // constant view
+          case 4:
+            x = n == g.size() / 2 ? 1.0 : 0.0;
+            break;  // one hot
+          case 5:
+            x = 0.5 + 1e-7 * unit(rng);
+            break;  // near-constant
+          case 6:
+            x = 2.0 * x - 1.0;
+            break;  // signed
+          case 7:
+            x *= 1e25;
+            break;  // huge
+          case 8:
+            x *= 1e-30;
+            break;  // tiny
+          default:
+            break;
         }
         intra[std::size_t(layout.offset(v) + n)] = float(x);
       }
@@ -125,7 +142,8 @@ TEST(Selector, FloatSelectorReturnsTheDoubleSelectionBitForBit) {
     }
     ++trials_run;
     Selector<double> ds(layout, o);
-    const std::vector<double> intra_d(intra.begin(), intra.end()), inter_d(inter.begin(), inter.end());
+    const std::vector<double> intra_d(intra.begin(), intra.end()),
+        inter_d(inter.begin(), inter.end());
     const BasicSelection<double> want = ds.select(intra_d.data(), inter_d.data());
     const Selection got = fs->select(intra.data(), inter.data());
     ASSERT_EQ(got.kept, want.kept) << "trial " << trial << " kind " << kind;
@@ -176,10 +194,10 @@ TEST(KthLargest, MatchesASortOnTiesInfinitiesAndSignedZeros) {
     for (double& x : keys) {
       x = unit(rng);
       if (kind == 1) x = double(rng() % 5);                              // heavy ties
-      if (kind == 2) x = 0.5;                                             // all equal
-      if (kind == 3) x = rng() % 4 == 0 ? (rng() % 2 ? inf : -inf) : x;   // infinities
-      if (kind == 4) x = rng() % 2 ? 0.0 : -0.0;                          // signed zeros
-      if (kind == 5) x = 1.0 + double(rng() % 3) * 1e-16;                 // ulps apart
+      if (kind == 2) x = 0.5;                                            // all equal
+      if (kind == 3) x = rng() % 4 == 0 ? (rng() % 2 ? inf : -inf) : x;  // infinities
+      if (kind == 4) x = rng() % 2 ? 0.0 : -0.0;                         // signed zeros
+      if (kind == 5) x = 1.0 + double(rng() % 3) * 1e-16;                // ulps apart
     }
     std::vector<double> sorted = keys;
     std::sort(sorted.begin(), sorted.end(), std::greater<double>());
@@ -337,7 +355,6 @@ TEST(Selector, RejectsBadConfigurationNamingTheValues) {
   expect(o, "keeps K=0 tokens");
 }
 
-
 // ---- HierarchicalSelector::select against a naive oracle ---------------------------------
 
 struct Picked {
@@ -385,7 +402,15 @@ Picked fast_select(HierarchicalSelector& h, const std::vector<double>& refined,
 std::vector<double> draw_scores(std::mt19937_64& rng, std::size_t n, int kind) {
   std::uniform_real_distribution<double> u(0.0, 1.0);
   const double nan = std::nan(""), inf = INFINITY;
-  const std::vector<double> specials{nan, -nan, inf, -inf, 0.0, -0.0, 1.0, -1.0, 0.5,
+  const std::vector<double> specials{nan,
+                                     -nan,
+                                     inf,
+                                     -inf,
+                                     0.0,
+                                     -0.0,
+                                     1.0,
+                                     -1.0,
+                                     0.5,
                                      std::numeric_limits<double>::denorm_min(),
                                      -std::numeric_limits<double>::denorm_min(),
                                      std::numeric_limits<double>::max(),
@@ -395,16 +420,35 @@ std::vector<double> draw_scores(std::mt19937_64& rng, std::size_t n, int kind) {
   const double base = u(rng);
   for (double& y : x) {
     switch (kind) {
-      case 0: y = u(rng); break;                                  // spread: linear buckets
-      case 1: y = few[rng() % 4]; break;                          // heavy ties
-      case 2: y = base; break;                                    // all equal
-      case 3: y = specials[rng() % specials.size()]; break;       // NaN, ±0, ±inf, ...
-      case 4: y = u(rng) < 0.9 ? specials[rng() % specials.size()] : u(rng) - 0.5; break;
-      case 5: y = std::nextafter(base, 2.0) * (1 + 1e-16 * double(rng() % 5)); break;  // ulps
-      case 6: y = (u(rng) - 0.5) * 1e308 * 3.0; break;           // range overflows
-      case 7: y = rng() % 2 ? 0.0 : -0.0; break;                  // signed zeros only
-      case 8: y = u(rng) < 0.5 ? 0.0 : (u(rng) < 0.5 ? 1.0 : u(rng) * 1e-3); break;  // clumps
-      default: y = std::ldexp(u(rng), int(rng() % 200) - 100) * (rng() % 2 ? 1 : -1);  // wide
+      case 0:
+        y = u(rng);
+        break;  // spread: linear buckets
+      case 1:
+        y = few[rng() % 4];
+        break;  // heavy ties
+      case 2:
+        y = base;
+        break;  // all equal
+      case 3:
+        y = specials[rng() % specials.size()];
+        break;  // NaN, ±0, ±inf, ...
+      case 4:
+        y = u(rng) < 0.9 ? specials[rng() % specials.size()] : u(rng) - 0.5;
+        break;
+      case 5:
+        y = std::nextafter(base, 2.0) * (1 + 1e-16 * double(rng() % 5));
+        break;  // ulps
+      case 6:
+        y = (u(rng) - 0.5) * 1e308 * 3.0;
+        break;  // range overflows
+      case 7:
+        y = rng() % 2 ? 0.0 : -0.0;
+        break;  // signed zeros only
+      case 8:
+        y = u(rng) < 0.5 ? 0.0 : (u(rng) < 0.5 ? 1.0 : u(rng) * 1e-3);
+        break;  // clumps
+      default:
+        y = std::ldexp(u(rng), int(rng() % 200) - 100) * (rng() % 2 ? 1 : -1);  // wide
     }
   }
   return x;
@@ -420,7 +464,8 @@ TEST(HierarchicalSelector, AgreesWithANaiveStableSortOnRandomAndSpecialScores) {
     // rounds run; views of different sizes.
     const Index big = trial % 2 ? 40 : 8;
     for (Index v = 0; v < V; ++v)
-      grids.push_back({1 + Index(rng() % std::uint64_t(big)), 1 + Index(rng() % std::uint64_t(big))});
+      grids.push_back(
+          {1 + Index(rng() % std::uint64_t(big)), 1 + Index(rng() % std::uint64_t(big))});
     const ViewLayout layout(grids);
     std::vector<double> alpha(static_cast<std::size_t>(V));
     for (double& a : alpha) {

@@ -125,7 +125,8 @@ TEST(SpatialWeighting, ViewsSharingAGridKeepTheirOwnBits) {
     for (Index v = 0; v < V; ++v) {
       const Index off = layout.offset(v);
       for (Index n = 0; n < layout.view_size(v); ++n)
-        ASSERT_EQ(got[std::size_t(off + n)], raster_sum(grids[std::size_t(v)], s.data() + off, n, 0.01))
+        ASSERT_EQ(got[std::size_t(off + n)],
+                  raster_sum(grids[std::size_t(v)], s.data() + off, n, 0.01))
             << "trial " << trial << " view " << v << " of " << V << " n " << n;
     }
     // weigh() on one view gives the same bits as the grouped pass.

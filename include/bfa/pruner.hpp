@@ -120,7 +120,8 @@ void gather_rows(TokenMap<T> in, const Index* kept, Index k, MutableTokenMap<T> 
               in.rows(), ")");
     if (i + detail::kGatherAhead < k && kept[i + detail::kGatherAhead] >= 0 &&
         kept[i + detail::kGatherAhead] < in.rows())
-      detail::prefetch_row(in.row(kept[i + detail::kGatherAhead]), std::size_t(in.cols()) * sizeof(T));
+      detail::prefetch_row(in.row(kept[i + detail::kGatherAhead]),
+                           std::size_t(in.cols()) * sizeof(T));
     std::memcpy(out.row(i), in.row(kept[i]), std::size_t(in.cols()) * sizeof(T));
   }
 }

@@ -189,8 +189,8 @@ class HierarchicalSelector {
     for (Index v = 0; v < V; ++v) {
       const Index off = layout_.offset(v), n = layout_.view_size(v);
       Index* out = survivor_.data() + m;
-      const Index got = keep_best_refining(refined + off, n, local_keep(v), 2.5 * err[v], off,
-                                           refine, out);
+      const Index got =
+          keep_best_refining(refined + off, n, local_keep(v), 2.5 * err[v], off, refine, out);
       m += got;
       survivor_end_[std::size_t(v)] = m;
     }
@@ -207,27 +207,25 @@ class HierarchicalSelector {
     }
     const double w = 2.5 * (ef + 4.0 * std::numeric_limits<double>::epsilon() * fmax);
     Index* chosen = band_.data();  // survivors' positions that win, ascending
-    const Index c = top_refining(global_key_.data(), m, k_, w, chosen,
-                                 [&](const Index* pos, Index count) {
-                                   for (Index j = 0; j < count; ++j)
-                                     band_index_[std::size_t(j)] = survivor_[std::size_t(pos[j])];
-                                   refine(band_index_.data(), count);
-                                   for (Index j = 0; j < count; ++j) {
-                                     const Index g = band_index_[std::size_t(j)];
-                                     global_key_[std::size_t(pos[j])] = detail::rank_key(
-                                         inter[layout_.view_of(g)] * refined[g]);
-                                   }
-                                 });
+    const Index c =
+        top_refining(global_key_.data(), m, k_, w, chosen, [&](const Index* pos, Index count) {
+          for (Index j = 0; j < count; ++j)
+            band_index_[std::size_t(j)] = survivor_[std::size_t(pos[j])];
+          refine(band_index_.data(), count);
+          for (Index j = 0; j < count; ++j) {
+            const Index g = band_index_[std::size_t(j)];
+            global_key_[std::size_t(pos[j])] =
+                detail::rank_key(inter[layout_.view_of(g)] * refined[g]);
+          }
+        });
     BFA_ASSERT(c == k_);
-    Index begin = 0, q = 0;
+    Index q = 0;
     for (Index v = 0; v < V; ++v) {
       const Index end = survivor_end_[std::size_t(v)];
       Index count = 0;
       for (; q < c && chosen[q] < end; ++q, ++count) kept[q] = survivor_[std::size_t(chosen[q])];
       kept_per_view[v] = count;
-      begin = end;
     }
-    (void)begin;
   }
 
  private:
@@ -346,16 +344,16 @@ class HierarchicalSelector {
   std::vector<Index> keep_;
   Index survivors_ = 0;
   Index k_ = 0;
-  std::vector<double> key_;          // one view's local keys
-  std::vector<double> scratch_;      // a copy of keys for the k-th largest
+  std::vector<double> key_;                    // one view's local keys
+  std::vector<double> scratch_;                // a copy of keys for the k-th largest
   std::vector<double> scratch_b_, scratch_c_;  // its partition buffers
-  std::vector<Index> survivor_;      // the M local survivors, ascending
-  std::vector<double> global_key_;   // F of each survivor
-  std::vector<Index> survivor_end_;  // V ends of each view's survivors in survivor_
-  std::vector<Index> band_pos_;      // select_refining: positions in a stage's band
-  std::vector<double> band_key_;     // their exact keys
-  std::vector<Index> band_;          // the positions a stage keeps
-  std::vector<Index> band_index_;    // global indices handed to `refine`
+  std::vector<Index> survivor_;                // the M local survivors, ascending
+  std::vector<double> global_key_;             // F of each survivor
+  std::vector<Index> survivor_end_;            // V ends of each view's survivors in survivor_
+  std::vector<Index> band_pos_;                // select_refining: positions in a stage's band
+  std::vector<double> band_key_;               // their exact keys
+  std::vector<Index> band_;                    // the positions a stage keeps
+  std::vector<Index> band_index_;              // global indices handed to `refine`
 };
 
 /// Options of the BFA++ selection from scores.
@@ -391,7 +389,6 @@ class Selector {
         targets_.resize(n);
         extremes_.resize(n + 1);  // one past: the branch-free scan writes before it counts
         values_.resize(n);
-        max_abs_.resize(v);
         lo_.resize(v);
         hi_.resize(v);
         flo_.resize(v);
@@ -507,12 +504,13 @@ class Selector {
       using ArrayD = Eigen::Array<double, Eigen::Dynamic, 1>;
       for (Index v = 0; v < V; ++v) {
         const Index off = L.offset(v), n = L.view_size(v);
-        const double m = double(Eigen::Map<const ArrayF>(out.intra.data() + off, n).abs().maxCoeff());
+        const double m =
+            double(Eigen::Map<const ArrayF>(out.intra.data() + off, n).abs().maxCoeff());
         if (!(m * saw_.max_kernel_sum(v) < 1e36)) {
           recomputed_ = L.num_tokens();
           return false;
         }
-        max_abs_[std::size_t(v)] = m;
+        bound_[std::size_t(v)] = saw_.float_error_bound(v, m);
       }
       saw_.weigh_float(out.intra.data(), rf_.data());  // the scores, non-finite ones 0
       // Ŝ from the float R and the float extremes, with a bound on its distance to the
@@ -524,8 +522,7 @@ class Selector {
         double* r = refined_.data() + off;
         Eigen::Map<ArrayD>(r, n) = rf.template cast<double>();
         std::fill(exact_.begin() + off, exact_.begin() + off + n, 0);
-        const double e = saw_.float_error_bound(v, max_abs_[std::size_t(v)]);
-        bound_[std::size_t(v)] = e;
+        const double e = bound_[std::size_t(v)];
         known_[std::size_t(v)] = 0;
         const double a = double(rf.minCoeff()), b = double(rf.maxCoeff());
         flo_[std::size_t(v)] = a;
@@ -539,7 +536,7 @@ class Selector {
           normalize_exactly(v, r, n);
           err_[std::size_t(v)] = normalized_error(v, e);
         } else {
-          normalize_with(mode, a, b, r, n);
+          normalize(mode, r, n, a, b);  // not narrow: a < b, b > 0
           err_[std::size_t(v)] = approximate_normalized_error(mode, a, b, e);
         }
       }
@@ -581,16 +578,6 @@ class Selector {
     }
   }
 
-  // Ŝ of float R from the float extremes a, b (the view is not narrow).
-  static void normalize_with(Normalization mode, double a, double b, double* r, Index n) noexcept {
-    if (mode == Normalization::minmax) {
-      const double range = b - a;
-      for (Index i = 0; i < n; ++i) r[i] = (r[i] - a) / range;
-    } else if (mode == Normalization::max) {
-      for (Index i = 0; i < n; ++i) r[i] = r[i] / b;
-    }
-  }
-
   // Bound on |Ŝ_float − exact Ŝ| when Ŝ_float uses the float extremes a, b and every
   // float R (extremes included) is within e of its double value. minmax: the difference
   // is (Δ₁(B − A) − (R − A)Δ₂)/((b − a)(B − A)) with |Δ₁|, |Δ₂| ≤ 2e and exact Ŝ in
@@ -620,7 +607,8 @@ class Selector {
     switch (options_.saw.normalization) {
       case Normalization::minmax:
         if (!(mx > mn)) return 0.0;  // every Ŝ is 1
-        return e / (mx - mn) * (1.0 + eps) + eps * (1.0 + (std::abs(mn) + std::abs(mx)) / (mx - mn));
+        return e / (mx - mn) * (1.0 + eps) +
+               eps * (1.0 + (std::abs(mn) + std::abs(mx)) / (mx - mn));
       case Normalization::max:
         if (!(mx > 0.0)) return 0.0;
         return e / mx * (1.0 + eps) + eps * (1.0 + std::abs(mn) / mx);
@@ -647,7 +635,8 @@ class Selector {
           c = first;
           saw_.weigh(v, s_.data() + off, values_.data());
           for (Index i = 0; i < n; ++i)
-            if (!exact_[std::size_t(off + i)]) set_exact(v, off + i, values_[std::size_t(i)], normalized);
+            if (!exact_[std::size_t(off + i)])
+              set_exact(v, off + i, values_[std::size_t(i)], normalized);
         }
       }
       saw_.exact_weights(s_.data(), targets_.data(), c, values_.data());
@@ -677,16 +666,8 @@ class Selector {
 
   // Ŝ of an exact R, exactly as `normalize` computes it from the view's extremes.
   double normalized_value(Index v, double x) const noexcept {
-    const double mn = lo_[std::size_t(v)], mx = hi_[std::size_t(v)];
-    switch (options_.saw.normalization) {
-      case Normalization::minmax:
-        return mx > mn ? (x - mn) / (mx - mn) : 1.0;
-      case Normalization::max:
-        return mx > 0.0 ? x / mx : 1.0;
-      case Normalization::none:
-        break;
-    }
-    return x;
+    return bfa::normalized_value(options_.saw.normalization, x, lo_[std::size_t(v)],
+                                 hi_[std::size_t(v)]);
   }
 
   [[noreturn]] void fail_nonfinite(const char* what, Index i, double x) const {
@@ -712,7 +693,7 @@ class Selector {
   std::vector<Index> extremes_;            // candidates for the min and max of R
   std::vector<double> values_;             // their double R
   std::vector<double> extreme_r_;          // their double R
-  std::vector<double> max_abs_, lo_, hi_;  // per view: max |S|, exact min and max of R
+  std::vector<double> lo_, hi_;            // per view: exact min and max of R
   std::vector<double> flo_, fhi_, bound_;  // per view: float min and max of R, its bound E
   std::vector<unsigned char> known_;       // per view: lo_ and hi_ are known this call
   std::vector<double> err_;                // per view: bound on |Ŝ − exact Ŝ|

@@ -59,25 +59,39 @@ struct SawOptions {
   Normalization normalization = Normalization::minmax;
 };
 
+/// Ŝ of one value x of a view whose R has the extremes mn and mx (SPEC §3), literally the
+/// formula `normalize` applies.
+inline double normalized_value(Normalization mode, double x, double mn, double mx) noexcept {
+  switch (mode) {
+    case Normalization::minmax:
+      return mx > mn ? (x - mn) / (mx - mn) : 1.0;
+    case Normalization::max:
+      return mx > 0.0 ? x / mx : 1.0;
+    case Normalization::none:
+      break;
+  }
+  return x;
+}
+
+/// Normalises r[0..n) in place with the view's extremes mn and mx already known: the
+/// same bits as `normalized_value` per entry.
+inline void normalize(Normalization mode, double* r, Index n, double mn, double mx) noexcept {
+  if (mode == Normalization::none) return;
+  if (mode == Normalization::minmax ? !(mx > mn) : !(mx > 0.0)) {
+    std::fill(r, r + n, 1.0);
+  } else if (mode == Normalization::minmax) {
+    const double range = mx - mn;
+    for (Index i = 0; i < n; ++i) r[i] = (r[i] - mn) / range;
+  } else {
+    for (Index i = 0; i < n; ++i) r[i] = r[i] / mx;
+  }
+}
+
 /// Normalises r[0..n) in place as SPEC §3 says.
 inline void normalize(Normalization mode, double* r, Index n) noexcept {
   if (n == 0 || mode == Normalization::none) return;
   const auto [lo, hi] = std::minmax_element(r, r + n);
-  const double mn = *lo, mx = *hi;
-  if (mode == Normalization::minmax) {
-    if (!(mx > mn)) {
-      std::fill(r, r + n, 1.0);
-      return;
-    }
-    const double range = mx - mn;
-    for (Index i = 0; i < n; ++i) r[i] = (r[i] - mn) / range;
-  } else {
-    if (!(mx > 0.0)) {
-      std::fill(r, r + n, 1.0);
-      return;
-    }
-    for (Index i = 0; i < n; ++i) r[i] = r[i] / mx;
-  }
+  normalize(mode, r, n, *lo, *hi);
 }
 
 /// The SAW operator of one layout, with its grid-only kernels precomputed.
@@ -150,14 +164,22 @@ class SpatialWeighting {
       while (e < count && e - j < 8 && view_grid_[std::size_t(layout_.view_of(g[e]))] == grid) ++e;
       const GridKernels& k = grids_[grid];
       switch (e - j) {
-        case 8: case 7: case 6: case 5:
-          exact_block<8>(k, s, g + j, e - j, out + j); break;
-        case 4: case 3:
-          exact_block<4>(k, s, g + j, e - j, out + j); break;
+        case 8:
+        case 7:
+        case 6:
+        case 5:
+          exact_block<8>(k, s, g + j, e - j, out + j);
+          break;
+        case 4:
+        case 3:
+          exact_block<4>(k, s, g + j, e - j, out + j);
+          break;
         case 2:
-          exact_block<2>(k, s, g + j, 2, out + j); break;
+          exact_block<2>(k, s, g + j, 2, out + j);
+          break;
         default:
-          exact_block<1>(k, s, g + j, 1, out + j); break;
+          exact_block<1>(k, s, g + j, 1, out + j);
+          break;
       }
       j = e;
     }
