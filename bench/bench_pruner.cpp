@@ -1,26 +1,10 @@
 // Pruner end to end at VLA shapes: one observation per call (the control loop), the
 // gather of the kept rows and of a side array, and batch 32 (offline evaluation) on one
 // and two threads.
-#include "bench_common.hpp"
+#include "bench_parts.hpp"
 
 namespace bfa::bench {
 namespace {
-
-// heads + SAW + selection + gather of the kept token rows.
-void prune(benchmark::State& state, const Shape& shape) {
-  const ViewLayout layout = shape.layout();
-  Pruner<float> pruner(shape.heads(), layout, {shape.selection(), 1, 1});
-  const RowMatrixXf& x = cached_tokens(layout.num_tokens(), shape.dim);
-  RowMatrixXf out(pruner.output_size(), shape.dim);
-  CallTimer(state).run([&] {
-    const Selection& s = pruner.prune(token_map(x), mutable_token_map(out));
-    benchmark::DoNotOptimize(&s);
-    benchmark::DoNotOptimize(out.data());
-    benchmark::ClobberMemory();
-  });
-  state.SetItemsProcessed(state.iterations() * layout.num_tokens());
-  state.counters["K"] = double(pruner.output_size());
-}
 
 // The kept rows of the tokens (K x D) and of one aligned side array of the same width
 // (RDT's position embeddings), from a real selection.

@@ -1,56 +1,9 @@
 // Selection from scores alone (what a runtime with its own accelerator calls), and its
 // two parts: SAW + normalisation, and the hierarchical top-k.
-#include "bench_common.hpp"
+#include "bench_parts.hpp"
 
 namespace bfa::bench {
 namespace {
-
-// scores -> kept: non-finite check, SAW (float pass, then double where the bound leaves a
-// decision open), normalisation, local + global top-k.
-void selection(benchmark::State& state, const Shape& shape) {
-  const ViewLayout layout = shape.layout();
-  Selector<float> selector(layout, shape.selection());
-  const auto intra = random_scores<float>(layout.num_tokens(), 1);
-  const auto inter = random_scores<float>(layout.num_views(), 2);
-  Selection result = selector.make_result();
-  CallTimer(state).run([&] {
-    selector.select(intra.data(), inter.data(), result);
-    benchmark::DoNotOptimize(result.kept.data());
-    benchmark::ClobberMemory();
-  });
-  state.SetItemsProcessed(state.iterations() * layout.num_tokens());
-  state.counters["K"] = double(selector.output_size());
-  state.counters["recomputed"] = double(selector.recomputed());  // summed in double
-}
-
-// SAW (Eq. 3) + minmax normalisation of every view, in double.
-void saw(benchmark::State& state, const Shape& shape) {
-  const ViewLayout layout = shape.layout();
-  const SpatialWeighting op(layout, SawOptions{});
-  const auto s = random_scores<double>(layout.num_tokens(), 3);
-  std::vector<double> refined(s.size());
-  CallTimer(state).run([&] {
-    op.apply(s.data(), refined.data());
-    benchmark::DoNotOptimize(refined.data());
-    benchmark::ClobberMemory();
-  });
-  state.SetItemsProcessed(state.iterations() * layout.num_tokens());
-}
-
-// The local + global top-k alone, on refined scores.
-void rank(benchmark::State& state, const Shape& shape) {
-  const ViewLayout layout = shape.layout();
-  HierarchicalSelector h(layout, shape.alpha, shape.beta);
-  const auto refined = random_scores<double>(layout.num_tokens(), 4);
-  const auto inter = random_scores<double>(layout.num_views(), 5);
-  std::vector<Index> kept(std::size_t(h.output_size())), per_view(std::size_t(layout.num_views()));
-  CallTimer(state).run([&] {
-    h.select(refined.data(), inter.data(), kept.data(), per_view.data());
-    benchmark::DoNotOptimize(kept.data());
-    benchmark::ClobberMemory();
-  });
-  state.SetItemsProcessed(state.iterations() * layout.num_tokens());
-}
 
 // The machine's own jitter at a call length: a chain of dependent multiply-adds (no
 // memory traffic, no branches, nothing the code could make vary) of about `us`
