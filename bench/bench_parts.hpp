@@ -53,25 +53,18 @@ inline void rank(benchmark::State& state, const Shape& shape) {
   state.SetItemsProcessed(state.iterations() * layout.num_tokens());
 }
 
-// Intra head on every token + sigmoid, per-view mean summaries, inter head + sigmoid:
-// what Pruner::prune computes before SAW.
+// Intra head on every token + sigmoid, per-view mean summaries, inter head + sigmoid
+// (Heads::score): what Pruner::prune computes before SAW.
 inline void heads(benchmark::State& state, const Shape& shape) {
   const ViewLayout layout = shape.layout();
-  const Index N = layout.num_tokens(), V = layout.num_views(), D = shape.dim;
+  const Index N = layout.num_tokens(), D = shape.dim;
   const Heads<float> h = shape.heads();
   const RowMatrixXf& x = cached_tokens(N, D);
-  auto intra_ws = h.intra.make_workspace(N);
-  auto inter_ws = h.inter.make_workspace(1);
-  VectorX<float> logits(N), intra(N), inter(V);
-  RowMatrixXf summary(V, D);
+  auto ws = h.make_workspace(layout);
   CallTimer(state).run([&] {
-    h.intra.forward(x.data(), D, N, logits.data(), 1, intra_ws);
-    intra = logits.array().logistic();
-    mean_summaries(layout, x.data(), D, D, summary.data());
-    h.inter.forward(summary.data(), V * D, 1, inter.data(), V, inter_ws);
-    inter = inter.array().logistic();
-    benchmark::DoNotOptimize(intra.data());
-    benchmark::DoNotOptimize(inter.data());
+    h.score(layout, x.data(), D, static_cast<const float*>(nullptr), 0, ws);
+    benchmark::DoNotOptimize(ws.intra().data());
+    benchmark::DoNotOptimize(ws.inter().data());
     benchmark::ClobberMemory();
   });
   state.SetItemsProcessed(state.iterations() * N);

@@ -144,6 +144,16 @@ TYPED_TEST(MlpTyped, MeanSummariesAreBitIdenticalToThePlainRowOrderLoop) {
     for (Index i = 0; i < t.size(); ++i) t.data()[i] = S(u(rng));
     RowMatrixX<S> got(V, dim), want(V, dim);
     mean_summaries(layout, t.data(), stride, dim, got.data());
+    // The same means built from ranges that cut views anywhere (as Heads::score's chunks
+    // do): the same bits.
+    RowMatrixX<S> split(V, dim);
+    const MeanSummaries<S> means{layout, dim, split.data()};
+    means.start();
+    for (Index r0 = 0, step = 1; r0 < N; r0 += step, step = step % 7 + 2)
+      means.add(t.row(r0).data(), stride, r0, std::min(N, r0 + step));
+    means.finish();
+    ASSERT_EQ(0, std::memcmp(got.data(), split.data(), sizeof(S) * std::size_t(got.size())))
+        << "dim=" << dim << ", summed in ranges";
     for (Index v = 0; v < V; ++v) {
       for (Index d = 0; d < dim; ++d) {
         S acc = S(0);

@@ -8,6 +8,7 @@
 
 #include <algorithm>
 #include <cstdint>
+#include <type_traits>
 #include <vector>
 
 #include "bfa/error.hpp"
@@ -16,6 +17,125 @@
 #include "bfa/tensor.hpp"
 
 namespace bfa {
+
+namespace detail {
+/// Token rows per chunk of `Heads::score`: 1024 rows of 1152 floats are 4.7 MB of tokens
+/// and 1 MB of hidden activations. A multiple of 64 (see Heads::score).
+inline constexpr Index kHeadChunkRows = 1024;
+}  // namespace detail
+
+// Eigen's packet types carry alignment attributes that GCC drops (harmlessly) when they
+// are template arguments; Eigen's own headers are system headers and stay quiet.
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wignored-attributes"
+#endif
+namespace detail {
+/// sum[d] += rows[i, d] for i = 0..count, each column in ascending row order.
+///
+/// Blocked so that the partial sums of 8 packets of columns stay in registers across a
+/// chunk of 16 rows (instead of a load and a store of `sum` per row and packet), which
+/// makes the pass as fast as the memory stream it is. The partial sums go through `sum`
+/// between chunks, so the bits are those of the plain loop `for (i) sum += row i`, and
+/// summing a range in several calls gives the bits of one call.
+template <class Scalar>
+void add_rows(const Scalar* rows, Index count, Index row_stride, Index dim, Scalar* sum) noexcept {
+  using Packet = typename Eigen::internal::packet_traits<Scalar>::type;
+  constexpr Index P = Eigen::internal::packet_traits<Scalar>::size;
+  constexpr Index kRows = 16;  // rows per chunk: 16 rows of 1152 floats are 72 KB
+  using Eigen::internal::padd;
+  using Eigen::internal::ploadu;
+  using Eigen::internal::pstoreu;
+  Scalar* c = sum;
+  for (Index i0 = 0; i0 < count; i0 += kRows) {
+    const Index i1 = std::min(count, i0 + kRows);
+    Index d = 0;
+    for (; d + 8 * P <= dim; d += 8 * P) {
+      Packet a0 = ploadu<Packet>(c + d), a1 = ploadu<Packet>(c + d + P),
+             a2 = ploadu<Packet>(c + d + 2 * P), a3 = ploadu<Packet>(c + d + 3 * P),
+             a4 = ploadu<Packet>(c + d + 4 * P), a5 = ploadu<Packet>(c + d + 5 * P),
+             a6 = ploadu<Packet>(c + d + 6 * P), a7 = ploadu<Packet>(c + d + 7 * P);
+      for (Index i = i0; i < i1; ++i) {
+        const Scalar* r = rows + i * row_stride + d;
+        a0 = padd(a0, ploadu<Packet>(r));
+        a1 = padd(a1, ploadu<Packet>(r + P));
+        a2 = padd(a2, ploadu<Packet>(r + 2 * P));
+        a3 = padd(a3, ploadu<Packet>(r + 3 * P));
+        a4 = padd(a4, ploadu<Packet>(r + 4 * P));
+        a5 = padd(a5, ploadu<Packet>(r + 5 * P));
+        a6 = padd(a6, ploadu<Packet>(r + 6 * P));
+        a7 = padd(a7, ploadu<Packet>(r + 7 * P));
+      }
+      pstoreu(c + d, a0);
+      pstoreu(c + d + P, a1);
+      pstoreu(c + d + 2 * P, a2);
+      pstoreu(c + d + 3 * P, a3);
+      pstoreu(c + d + 4 * P, a4);
+      pstoreu(c + d + 5 * P, a5);
+      pstoreu(c + d + 6 * P, a6);
+      pstoreu(c + d + 7 * P, a7);
+    }
+    for (; d + P <= dim; d += P) {
+      Packet a = ploadu<Packet>(c + d);
+      for (Index i = i0; i < i1; ++i) a = padd(a, ploadu<Packet>(rows + i * row_stride + d));
+      pstoreu(c + d, a);
+    }
+    for (; d < dim; ++d) {
+      Scalar a = c[d];
+      for (Index i = i0; i < i1; ++i) a += rows[i * row_stride + d];
+      c[d] = a;
+    }
+  }
+}
+}  // namespace detail
+
+/// The per-view means of SPEC §1 built up from ranges of rows, so that a caller streaming
+/// the tokens in chunks (Pruner, next to the intra head's GEMM) sums each chunk while it
+/// is in cache. `start`, then `add` every row once, in ascending order, then `finish`:
+/// the bits are those of `mean_summaries`, however the rows are split.
+template <class Scalar>
+struct MeanSummaries {
+  const ViewLayout& layout;
+  Index dim;
+  Scalar* summary;  ///< V x dim, row-major dense (caller memory)
+
+  void start() const noexcept { std::fill(summary, summary + layout.num_views() * dim, Scalar(0)); }
+  /// Adds token rows [begin, end) of the stacked N x dim matrix to their views' sums;
+  /// `rows` points at row `begin`.
+  void add(const Scalar* rows, Index row_stride, Index begin, Index end) const noexcept {
+    for (Index v = 0; v < layout.num_views(); ++v) {
+      const Index lo = std::max(begin, layout.offset(v));
+      const Index hi = std::min(end, layout.offset(v) + layout.view_size(v));
+      if (lo < hi)
+        detail::add_rows(rows + (lo - begin) * row_stride, hi - lo, row_stride, dim,
+                         summary + v * dim);
+    }
+  }
+  void finish() const noexcept {
+    for (Index v = 0; v < layout.num_views(); ++v) {
+      Eigen::Map<VectorX<Scalar>> c(summary + v * dim, dim);
+      c /= Scalar(layout.view_size(v));
+    }
+  }
+};
+
+/// c_v = mean of view v's token rows, for every view (SPEC §1).
+/// @param[in]  tokens   N x D, view-major raster order, any row stride
+/// @param[out] summary  V x D, row-major dense (caller memory)
+/// Accumulates in Scalar in row order; allocation-free: every column is summed from 0 over
+/// the view's rows in ascending order and then divided by the row count, as
+/// `c.setZero(); for (row) c += row; c /= n;` does (see detail::add_rows).
+template <class Scalar>
+void mean_summaries(const ViewLayout& layout, const Scalar* tokens, Index row_stride, Index dim,
+                    Scalar* summary) noexcept {
+  const MeanSummaries<Scalar> means{layout, dim, summary};
+  means.start();
+  means.add(tokens, row_stride, 0, layout.num_tokens());
+  means.finish();
+}
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC diagnostic pop
+#endif
 
 /// Intra-IP and Inter-IP, as trained next to the policy.
 template <class Scalar>
@@ -63,6 +183,59 @@ struct Heads {
 
   bool all_finite() const noexcept { return intra.all_finite() && inter.all_finite(); }
 
+  /// Scratch and results of `score` for one layout; see make_workspace.
+  class Workspace {
+   public:
+    Workspace() = default;
+    /// S_intra of every token row (N), from the last `score`.
+    const VectorX<Scalar>& intra() const noexcept { return intra_; }
+    /// S_inter of every view (V), from the last `score`.
+    const VectorX<Scalar>& inter() const noexcept { return inter_; }
+
+   private:
+    friend struct Heads;
+    typename Mlp<Scalar>::Workspace intra_ws_, inter_ws_;
+    RowMatrixX<Scalar> converted_;  // one chunk of rows x D, for token types other than Scalar
+    RowMatrixX<Scalar> summary_;    // V x D_c, read as one row of V·D_c
+    VectorX<Scalar> logits_;        // N
+    VectorX<Scalar> intra_, inter_;
+  };
+
+  /// Allocates the scratch for scoring observations of `layout`.
+  Workspace make_workspace(const ViewLayout& layout) const {
+    const Index N = layout.num_tokens(), V = layout.num_views();
+    const Index chunk = std::min(N, detail::kHeadChunkRows);
+    Workspace ws;
+    ws.intra_ws_ = intra.make_workspace(chunk);
+    ws.inter_ws_ = inter.make_workspace(1);
+    ws.converted_.resize(chunk, token_dim());
+    ws.summary_.resize(V, summary_dim());
+    ws.logits_.resize(N);
+    ws.intra_.resize(N);
+    ws.inter_.resize(V);
+    return ws;
+  }
+
+  /// Scores one observation (SPEC §2): S_intra = σ(f_intra) of every token row into
+  /// ws.intra(), S_inter = σ(f_inter([c_0, ..., c_{V-1}])) into ws.inter(). Allocation-free.
+  /// @param tokens  N x D of `layout`, view-major raster order, any row stride; float,
+  ///                double, Eigen::half or Eigen::bfloat16 (converted chunk by chunk)
+  /// @param cls     V x D_c CLS rows, or null to use the per-view token means (D_c = D)
+  /// @param ws      from make_workspace(layout)
+  /// The shapes are the caller's to check (validate_for; Pruner does).
+  ///
+  /// The intra head and the token means read the same N x D tokens, which at RDT's shapes
+  /// (20 MB) do not stay in cache from one pass to the next. So both run on chunks of
+  /// detail::kHeadChunkRows rows: each chunk is summed into the means, then goes through
+  /// the intra head while it is in cache (one stream of the tokens from memory instead of
+  /// two, and the chunk's hidden activations stay in cache for the activation and the
+  /// last layer). The scores are those of one pass over all rows, bit for bit: chunks are
+  /// a multiple of 64 rows, so the GEMM groups rows into its register blocks as one call
+  /// does, and the means are summed in row order across chunks (MeanSummaries).
+  template <class T>
+  void score(const ViewLayout& layout, const T* tokens, Index stride, const T* cls,
+             Index cls_stride, Workspace& ws) const noexcept;
+
   /// Seeded heads of the paper's form: intra D -> hidden... -> 1,
   /// inter V·D_c -> hidden... -> V (torch.nn.Linear default initialisation).
   static Heads random(Index token_dim, Index views, Index summary_dim,
@@ -80,82 +253,42 @@ struct Heads {
   }
 };
 
-// Eigen's packet types carry alignment attributes that GCC drops (harmlessly) when they
-// are template arguments; Eigen's own headers are system headers and stay quiet.
-#if defined(__GNUC__) && !defined(__clang__)
-#pragma GCC diagnostic push
-#pragma GCC diagnostic ignored "-Wignored-attributes"
-#endif
-/// c_v = mean of view v's token rows, for every view (SPEC §1).
-/// @param[in]  tokens   N x D, view-major raster order, any row stride
-/// @param[out] summary  V x D, row-major dense (caller memory)
-/// Accumulates in Scalar in row order; allocation-free.
-///
-/// Every column is summed from 0 over the view's rows in ascending order and then divided
-/// by the row count, as `c.setZero(); for (row) c += row; c /= n;` does; the loop is only
-/// blocked so that the partial sums of 8 packets of columns stay in registers across a
-/// chunk of rows (instead of a load and a store of c per row and packet), which makes the
-/// pass as fast as the memory stream it is. Same bits as the plain loop.
 template <class Scalar>
-void mean_summaries(const ViewLayout& layout, const Scalar* tokens, Index row_stride, Index dim,
-                    Scalar* summary) noexcept {
-  using Packet = typename Eigen::internal::packet_traits<Scalar>::type;
-  constexpr Index P = Eigen::internal::packet_traits<Scalar>::size;
-  constexpr Index kRows = 16;  // rows per chunk: 16 rows of 1152 floats are 72 KB
-  using Eigen::internal::padd;
-  using Eigen::internal::ploadu;
-  using Eigen::internal::pstoreu;
-  for (Index v = 0; v < layout.num_views(); ++v) {
-    Scalar* c = summary + v * dim;
-    std::fill(c, c + dim, Scalar(0));
-    const Index n = layout.view_size(v);
-    const Scalar* base = tokens + layout.offset(v) * row_stride;
-    for (Index i0 = 0; i0 < n; i0 += kRows) {
-      const Index i1 = std::min(n, i0 + kRows);
-      Index d = 0;
-      for (; d + 8 * P <= dim; d += 8 * P) {
-        Packet a0 = ploadu<Packet>(c + d), a1 = ploadu<Packet>(c + d + P),
-               a2 = ploadu<Packet>(c + d + 2 * P), a3 = ploadu<Packet>(c + d + 3 * P),
-               a4 = ploadu<Packet>(c + d + 4 * P), a5 = ploadu<Packet>(c + d + 5 * P),
-               a6 = ploadu<Packet>(c + d + 6 * P), a7 = ploadu<Packet>(c + d + 7 * P);
-        for (Index i = i0; i < i1; ++i) {
-          const Scalar* r = base + i * row_stride + d;
-          a0 = padd(a0, ploadu<Packet>(r));
-          a1 = padd(a1, ploadu<Packet>(r + P));
-          a2 = padd(a2, ploadu<Packet>(r + 2 * P));
-          a3 = padd(a3, ploadu<Packet>(r + 3 * P));
-          a4 = padd(a4, ploadu<Packet>(r + 4 * P));
-          a5 = padd(a5, ploadu<Packet>(r + 5 * P));
-          a6 = padd(a6, ploadu<Packet>(r + 6 * P));
-          a7 = padd(a7, ploadu<Packet>(r + 7 * P));
-        }
-        pstoreu(c + d, a0);
-        pstoreu(c + d + P, a1);
-        pstoreu(c + d + 2 * P, a2);
-        pstoreu(c + d + 3 * P, a3);
-        pstoreu(c + d + 4 * P, a4);
-        pstoreu(c + d + 5 * P, a5);
-        pstoreu(c + d + 6 * P, a6);
-        pstoreu(c + d + 7 * P, a7);
-      }
-      for (; d + P <= dim; d += P) {
-        Packet a = ploadu<Packet>(c + d);
-        for (Index i = i0; i < i1; ++i) a = padd(a, ploadu<Packet>(base + i * row_stride + d));
-        pstoreu(c + d, a);
-      }
-      for (; d < dim; ++d) {
-        Scalar a = c[d];
-        for (Index i = i0; i < i1; ++i) a += base[i * row_stride + d];
-        c[d] = a;
-      }
-    }
-    Eigen::Map<VectorX<Scalar>> cm(c, dim);
-    cm /= Scalar(n);
+template <class T>
+void Heads<Scalar>::score(const ViewLayout& layout, const T* tokens, Index stride, const T* cls,
+                          Index cls_stride, Workspace& ws) const noexcept {
+  const Index N = layout.num_tokens(), V = layout.num_views(), D = token_dim();
+  BFA_ASSERT(ws.logits_.size() == N && ws.inter_.size() == V);
+  const MeanSummaries<Scalar> means{layout, D, ws.summary_.data()};
+  if (cls != nullptr) {
+    ws.summary_ = ConstRowMap<T>(cls, V, summary_dim(), Eigen::OuterStride<>(cls_stride))
+                      .template cast<Scalar>();
+  } else {
+    BFA_ASSERT(summary_dim() == D);
+    means.start();
   }
+  for (Index r0 = 0; r0 < N; r0 += detail::kHeadChunkRows) {
+    const Index rows = std::min(detail::kHeadChunkRows, N - r0);
+    const Scalar* x = nullptr;  // row r0 of the tokens, as Scalar
+    Index x_stride = 0;
+    if constexpr (std::is_same_v<T, Scalar>) {
+      x = tokens + r0 * stride;
+      x_stride = stride;
+    } else {
+      ws.converted_.topRows(rows) =
+          ConstRowMap<T>(tokens + r0 * stride, rows, D, Eigen::OuterStride<>(stride))
+              .template cast<Scalar>();
+      x = ws.converted_.data();
+      x_stride = D;
+    }
+    if (cls == nullptr) means.add(x, x_stride, r0, r0 + rows);
+    intra.forward(x, x_stride, rows, ws.logits_.data() + r0, 1, ws.intra_ws_);
+  }
+  ws.intra_ = ws.logits_.array().logistic();
+  if (cls == nullptr) means.finish();
+  inter.forward(ws.summary_.data(), ws.summary_.size(), 1, ws.inter_.data(), V, ws.inter_ws_);
+  ws.inter_ = ws.inter_.array().logistic();
 }
-#if defined(__GNUC__) && !defined(__clang__)
-#pragma GCC diagnostic pop
-#endif
 
 extern template struct Heads<float>;
 extern template struct Heads<double>;

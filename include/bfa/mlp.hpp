@@ -237,21 +237,15 @@ class Mlp {
       Scalar* out = last ? y : buf.data();
       const Index out_stride = last ? y_stride : buf.cols();
       RowMap<Scalar> o(out, rows, l.out_features(), Eigen::OuterStride<>(out_stride));
+      // The GEMM accumulates onto the bias, with either backend: a BLAS GEMM with
+      // beta = 0 would zero y first (OpenBLAS does, in a pass of its own), so writing the
+      // bias costs that pass and saves adding it later.
+      o.rowwise() = l.bias.transpose();
+      ws.gemms_[k].run(in, in_stride, rows, l.weight.data(), out, out_stride);
       if (!last && k + 2 == layers_.size() && layers_[k + 1].out_features() == 1) {
-        // With a BLAS the GEMM overwrites and the bias joins the fused pass: one pass
-        // less over the hidden matrix.
-        constexpr bool kBiasLater = detail::LayerGemm<Scalar>::kAssignIsFree;
-        if constexpr (kBiasLater) {
-          ws.gemms_[k].assign(in, in_stride, rows, l.weight.data(), out, out_stride);
-        } else {
-          o.rowwise() = l.bias.transpose();  // the GEMM accumulates onto the bias
-          ws.gemms_[k].run(in, in_stride, rows, l.weight.data(), out, out_stride);
-        }
-        activate_and_dot(o, kBiasLater ? &l.bias : nullptr, layers_[k + 1], y, y_stride);
+        activate_and_dot(o, layers_[k + 1], y, y_stride);
         return;
       }
-      o.rowwise() = l.bias.transpose();  // the GEMM accumulates onto the bias
-      ws.gemms_[k].run(in, in_stride, rows, l.weight.data(), out, out_stride);
       if (!last) {
         auto a = o.array();
         activate_inplace(activation_, a);
@@ -281,16 +275,14 @@ class Mlp {
   }
 
  private:
-  // y[i] = b + w · act(h[i] + hidden_bias) for every row i of h: the last layer, with one
-  // output (hidden_bias: null when h already holds it).
-  void activate_and_dot(RowMap<Scalar>& h, const VectorX<Scalar>* hidden_bias,
-                        const Linear<Scalar>& l, Scalar* y, Index y_stride) const noexcept {
+  // y[i] = b + w · act(h[i]) for every row i of h: the last layer, with one output.
+  void activate_and_dot(RowMap<Scalar>& h, const Linear<Scalar>& l, Scalar* y,
+                        Index y_stride) const noexcept {
     constexpr Index kBlock = 16;  // 16 rows of a 256-wide hidden layer: 16 KB
     const auto w = l.weight.row(0);
     const Scalar b = l.bias[0];
     for (Index r0 = 0; r0 < h.rows(); r0 += kBlock) {
       auto block = h.middleRows(r0, std::min(kBlock, h.rows() - r0));
-      if (hidden_bias != nullptr) block.rowwise() += hidden_bias->transpose();
       auto a = block.array();
       activate_inplace(activation_, a);
       for (Index i = 0; i < block.rows(); ++i) y[(r0 + i) * y_stride] = b + block.row(i).dot(w);

@@ -246,12 +246,7 @@ class Pruner {
 
  private:
   struct Context {
-    typename Mlp<Scalar>::Workspace intra_ws, inter_ws;
-    RowMatrixX<Scalar> converted;  // N x D, for element types other than Scalar
-    VectorX<Scalar> logits;        // N
-    VectorX<Scalar> intra;         // N
-    RowMatrixX<Scalar> summary;    // V x D_c, read as one row of V·D_c
-    VectorX<Scalar> inter;         // V
+    typename Heads<Scalar>::Workspace scores;
     Selector<Scalar> selector;
   };
 
@@ -280,15 +275,7 @@ class Pruner {
   };
 
   Context make_context(const Selector<Scalar>& selector) const {
-    const Index N = layout_.num_tokens(), V = layout_.num_views();
-    return Context{heads_.intra.make_workspace(N),
-                   heads_.inter.make_workspace(1),
-                   RowMatrixX<Scalar>(N, d_),
-                   VectorX<Scalar>(N),
-                   VectorX<Scalar>(N),
-                   RowMatrixX<Scalar>(V, dc_),
-                   VectorX<Scalar>(V),
-                   selector};
+    return Context{heads_.make_workspace(layout_), selector};
   }
 
   template <class T>
@@ -331,29 +318,8 @@ class Pruner {
   template <class T>
   void run_one(Context& c, const T* tokens, Index stride, const T* cls, Index cls_stride,
                BasicSelection<Scalar>& result) {
-    const Index N = layout_.num_tokens(), V = layout_.num_views();
-    const Scalar* x = nullptr;
-    Index x_stride = 0;
-    if constexpr (std::is_same_v<T, Scalar>) {
-      x = tokens;
-      x_stride = stride;
-    } else {
-      c.converted =
-          ConstRowMap<T>(tokens, N, d_, Eigen::OuterStride<>(stride)).template cast<Scalar>();
-      x = c.converted.data();
-      x_stride = d_;
-    }
-    heads_.intra.forward(x, x_stride, N, c.logits.data(), 1, c.intra_ws);
-    c.intra = c.logits.array().logistic();
-    if (cls != nullptr) {
-      c.summary =
-          ConstRowMap<T>(cls, V, dc_, Eigen::OuterStride<>(cls_stride)).template cast<Scalar>();
-    } else {
-      mean_summaries(layout_, x, x_stride, d_, c.summary.data());
-    }
-    heads_.inter.forward(c.summary.data(), V * dc_, 1, c.inter.data(), V, c.inter_ws);
-    c.inter = c.inter.array().logistic();
-    c.selector.select(c.intra.data(), c.inter.data(), result);
+    heads_.score(layout_, tokens, stride, cls, cls_stride, c.scores);
+    c.selector.select(c.scores.intra().data(), c.scores.inter().data(), result);
   }
 
   template <class T>

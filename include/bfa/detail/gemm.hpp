@@ -53,14 +53,6 @@ class LayerGemm {
     return rows_;
   }
 
-  /// True when `assign` costs no more than `run` (a BLAS GEMM with beta = 0 never reads
-  /// y); Eigen's kernel always accumulates, so its `assign` first zeroes y.
-#ifdef BFA_WITH_BLAS
-  static constexpr bool kAssignIsFree = true;
-#else
-  static constexpr bool kAssignIsFree = false;
-#endif
-
   /// y[rows, out] += x[rows, in] · w[out, in]ᵀ. `w` is row-major [out, in] with row
   /// stride `in` (torch.nn.Linear's layout); x and y are row-major with the given strides.
   void run(const Scalar* x, Index x_stride, Index rows, const Scalar* w, Scalar* y,
