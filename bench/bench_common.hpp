@@ -7,6 +7,7 @@
 
 #include <benchmark/benchmark.h>
 
+#include <sys/resource.h>
 #include <algorithm>
 #include <chrono>
 #include <cstdint>
@@ -82,10 +83,26 @@ inline double thread_seconds() {
   return double(t.tv_sec) + double(t.tv_nsec) * 1e-9;
 }
 
+/// Context switches of the calling thread so far (voluntary and not).
+inline long thread_switches() {
+  rusage u{};
+  getrusage(RUSAGE_THREAD, &u);
+  return u.ru_nvcsw + u.ru_nivcsw;
+}
+
 /// Per-call samples: times `fn` once per benchmark iteration, in wall time (given to
 /// Google Benchmark as manual time) and in thread CPU time, less the cost of reading the
 /// clocks, and reports p50/p99 of each: `p50_us`, `p99_us` (wall), `cpu_p50_us`,
 /// `cpu_p99_us`, and `p99/p50` of the CPU time.
+///
+/// Each tail has its own bias on a shared virtual machine. Wall time counts the time
+/// other processes held the core. The thread CPU clock is read by a system call, and
+/// interrupts held back while the kernel ran are delivered as it returns, inside the CPU
+/// window but outside the wall one. So a third measure: the wall time of the calls during
+/// which the thread was never switched out (its context-switch count, read outside both
+/// windows, did not move): `own_p50_us`, `own_p99_us`, `own_p99/p50`, with `switched`,
+/// the fraction of calls left out. That is the call as a control loop on its own core
+/// sees it, interrupts included.
 class CallTimer {
  public:
   explicit CallTimer(benchmark::State& state) : state_(state) {
@@ -93,6 +110,7 @@ class CallTimer {
         state.max_iterations, benchmark::IterationCount(1) << 22));
     wall_.reserve(n);
     cpu_.reserve(n);
+    own_.reserve(n);
     calibrate();
   }
 
@@ -101,21 +119,26 @@ class CallTimer {
   template <class F>
   void run(F&& fn) {
     fn();
+    std::size_t calls = 0;
     for (auto _ : state_) {
+      const long s0 = thread_switches();
       const double c0 = thread_seconds();
       const auto t0 = std::chrono::steady_clock::now();
       fn();
       const auto t1 = std::chrono::steady_clock::now();
       const double c1 = thread_seconds();
+      const long s1 = thread_switches();
       const double wall =
           std::max(std::chrono::duration<double>(t1 - t0).count() - wall_cost_, 0.0);
       state_.SetIterationTime(wall);
       if (wall_.size() < wall_.capacity()) {
+        ++calls;
         wall_.push_back(wall);
         cpu_.push_back(std::max(c1 - c0 - cpu_cost_, 0.0));
+        if (s1 == s0) own_.push_back(wall);
       }
     }
-    report();
+    report(calls);
   }
 
  private:
@@ -137,7 +160,7 @@ class CallTimer {
     return v[i];
   }
 
-  void report() {
+  void report(std::size_t calls) {
     if (wall_.empty()) return;
     const double p50 = at(wall_, 0.50), p99 = at(wall_, 0.99);
     const double c50 = at(cpu_, 0.50), c99 = at(cpu_, 0.99);
@@ -146,10 +169,16 @@ class CallTimer {
     state_.counters["cpu_p50_us"] = c50 * 1e6;
     state_.counters["cpu_p99_us"] = c99 * 1e6;
     state_.counters["p99/p50"] = c50 > 0 ? c99 / c50 : 0.0;
+    state_.counters["switched"] = 1.0 - double(own_.size()) / double(calls);
+    if (own_.empty()) return;
+    const double o50 = at(own_, 0.50), o99 = at(own_, 0.99);
+    state_.counters["own_p50_us"] = o50 * 1e6;
+    state_.counters["own_p99_us"] = o99 * 1e6;
+    state_.counters["own_p99/p50"] = o50 > 0 ? o99 / o50 : 0.0;
   }
 
   benchmark::State& state_;
-  std::vector<double> wall_, cpu_;
+  std::vector<double> wall_, cpu_, own_;
   double wall_cost_ = 0, cpu_cost_ = 0;
 };
 

@@ -38,7 +38,8 @@ endif()
 bfa_add_test(bfa_io_tests safetensors_test.cpp)
 bfa_add_test(bfa_viz_tests viz_test.cpp)
 bfa_add_test(bfa_core_tests
-  tensor_test.cpp mlp_test.cpp spatial_weighting_test.cpp selection_test.cpp pruner_test.cpp)
+  tensor_test.cpp mlp_test.cpp heads_test.cpp spatial_weighting_test.cpp selection_test.cpp
+  pruner_test.cpp)
 # Its own executable: it replaces the C allocator to count allocations.
 bfa_add_test(bfa_alloc_tests alloc_test.cpp)
 bfa_add_test(bfa_annotate_tests annotate_test.cpp)
@@ -54,16 +55,17 @@ if(TARGET bfa_cli)
   target_compile_definitions(bfa_cli_pipeline_tests PRIVATE BFA_CLI_PATH="$<TARGET_FILE:bfa_cli>")
   add_dependencies(bfa_cli_pipeline_tests bfa_cli)
 endif()
-# The kernels with an AVX-512 path (SAW, the float pass, the k-th largest) again, built
-# for this machine's instruction set: the suite above is built for the baseline ISA, so
-# without this only their portable paths would be tested. It does not link the library:
-# it has its own instantiations of the selection, compiled alike (one instruction set per
-# program: Eigen's alignment depends on it).
+# The kernels with an AVX-512 path (SAW, the float pass, the k-th largest) and the heads'
+# chunked pass (whose bits depend on the GEMM's register blocks) again, built for this
+# machine's instruction set: the suite above is built for the baseline ISA, so without
+# this only their portable paths would be tested. It does not link the library: it has
+# its own instantiations, compiled alike (one instruction set per program: Eigen's
+# alignment depends on it).
 include(CheckCXXCompilerFlag)
 check_cxx_compiler_flag(-march=native BFA_HAS_MARCH_NATIVE)
 option(BFA_NATIVE_TESTS "Also build the vector-kernel tests with -march=native" ON)
 if(BFA_NATIVE_TESTS AND BFA_HAS_MARCH_NATIVE AND NOT BFA_NATIVE)
-  add_executable(bfa_native_tests spatial_weighting_test.cpp selection_test.cpp
+  add_executable(bfa_native_tests spatial_weighting_test.cpp selection_test.cpp heads_test.cpp
                                   native_instantiations.cpp)
   target_include_directories(bfa_native_tests PRIVATE ${PROJECT_SOURCE_DIR}/include
                                                       ${CMAKE_CURRENT_SOURCE_DIR})

@@ -111,45 +111,6 @@ TEST(Pruner, HalfAndBfloat16TokensMatchFloatOfTheSameValues) {
     EXPECT_EQ(out.row(i).cast<float>(), th.row(s.kept[std::size_t(i)]).cast<float>());
 }
 
-// The heads run on chunks of detail::kHeadChunkRows rows (means summed chunk by chunk,
-// the intra head on each chunk). The scores must be those of one pass over all rows, bit
-// for bit: the intra head over the whole matrix, the inter head on mean_summaries.
-template <class S, class T>
-void expect_scores_of_one_pass(const ViewLayout& layout, Index D, Activation act,
-                               std::uint64_t seed) {
-  std::mt19937_64 rng(seed);
-  const Index N = layout.num_tokens();
-  ASSERT_GT(N, 2 * detail::kHeadChunkRows) << "the shape must span several chunks";
-  ASSERT_NE(N % detail::kHeadChunkRows, 0) << "and end in a partial one";
-  const auto heads = Heads<S>::random(D, layout.num_views(), D, {24}, {8}, act, seed);
-  Pruner<S> pruner(heads, layout);
-  const RowMatrixX<T> t = random_tokens<S>(rng, N, D).template cast<T>();
-  const RowMatrixX<S> x = t.template cast<S>();
-  const VectorX<S> logits = heads.intra.forward(x).col(0);  // dense, as the Pruner's
-  const VectorX<S> want_intra = logits.array().logistic();
-  RowMatrixX<S> means(layout.num_views(), D);
-  mean_summaries(layout, x.data(), D, D, means.data());
-  const RowMatrixX<S> inter_in = Eigen::Map<const RowMatrixX<S>>(means.data(), 1, means.size());
-  const VectorX<S> inter_logits = heads.inter.forward(inter_in).row(0).transpose();
-  const VectorX<S> want_inter = inter_logits.array().logistic();
-  const auto& got = pruner.select(token_map(t));
-  ASSERT_EQ(Index(got.intra.size()), N);
-  for (Index i = 0; i < N; ++i) ASSERT_EQ(got.intra[std::size_t(i)], want_intra[i]) << "row " << i;
-  for (Index v = 0; v < layout.num_views(); ++v)
-    ASSERT_EQ(got.inter[std::size_t(v)], want_inter[v]) << "view " << v;
-}
-
-TEST(Pruner, ScoresAreThoseOfOnePassOverAllRows) {
-  // RDT's 6 images at SigLIP's width (4374 rows, views straddling chunk borders; D wide
-  // enough for the GEMM to split its depth into blocks), and uneven grids.
-  expect_scores_of_one_pass<float, float>(ViewLayout::uniform(6, 27, 27), 1152, Activation::gelu,
-                                          1);
-  expect_scores_of_one_pass<double, double>(ViewLayout{{40, 41}, {3, 7}, {30, 33}}, 700,
-                                            Activation::relu, 2);
-  expect_scores_of_one_pass<float, Eigen::half>(ViewLayout::uniform(3, 27, 27), 40,
-                                                Activation::silu, 3);
-}
-
 TEST(Pruner, BatchMatchesSingleCallsOnEveryThreadCount) {
   std::mt19937_64 rng(77);
   const ViewLayout layout{{5, 5}, {4, 6}, {3, 3}};
