@@ -239,6 +239,7 @@ def run_cxx(binary, names, min_time):
     for b in data["benchmarks"]:
         name = b["name"].replace("/manual_time", "")
         res[name] = {k: b[k] for k in ("p50_us", "p99_us", "cpu_p50_us", "cpu_p99_us",
+                                       "own_p50_us", "own_p99_us", "switched",
                                        "prune/floor", "floor_cpu_p50_us", "prune_cpu_p50_us")
                      if k in b}
         if name.startswith("batch32/"):
@@ -254,6 +255,8 @@ def median_over_rounds(rounds, name, key):
 DEFAULT_NAMES = [f"{k}/{s}" for s in SHAPES for k in
                  ("selection", "saw", "heads", "floor", "gather", "prune")]
 CXX_ONLY = [f"prune_over_floor/{s}" for s in SHAPES]
+# The machine's own tail at the selection's call lengths (bench_selection.cpp's spin/Tus).
+SPINS = [f"spin/{t}us" for t in (5, 10, 50, 100)]
 BATCH_NAMES = [f"batch32/{s}/threads:{t}" for s in SHAPES for t in (1, 2)]
 
 
@@ -277,7 +280,7 @@ def main():
     context = {}
     env = {k: os.environ.get(k, "(unset)") for k in
            ("OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE", "OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")}
-    cxx_names = names + [n for n in CXX_ONLY if not args.only]
+    cxx_names = names + [n for n in CXX_ONLY + SPINS if not args.only]
     for i in range(args.rounds):
         for label, path in benches:
             res, context[label] = run_cxx(path, cxx_names, args.min_time)
@@ -321,6 +324,22 @@ def main():
             if o1 == o1 and o2 == o2:
                 print(f"{label}: batch32/{s} 2 threads / 1 thread = {o2 / o1:.2f}x "
                       f"({o1:.1f} -> {o2:.1f} obs/s)")
+    # Tails of the selection next to the machine's own (spin), in the three measures of
+    # bench_common.hpp's CallTimer: thread CPU time, wall time, and wall time of the calls
+    # without a context switch ("own core").
+    print()
+    print(f"{'tail (p99/p50)':<24}" + "".join(f"{label + ' ' + m:>14}" for label in labels
+                                               for m in ("p50", "cpu", "wall", "own")))
+    for name in [f"selection/{s}" for s in SHAPES if f"selection/{s}" in names] + (
+            SPINS if not args.only else []):
+        line = f"{name:<24}"
+        for label in labels:
+            vals = {k: median_over_rounds(rounds[label], name, k)[0] for k in
+                    ("cpu_p50_us", "cpu_p99_us", "p50_us", "p99_us", "own_p50_us", "own_p99_us")}
+            line += (f"{vals['cpu_p50_us']:>14.1f}{vals['cpu_p99_us'] / vals['cpu_p50_us']:>14.2f}"
+                     f"{vals['p99_us'] / vals['p50_us']:>14.2f}"
+                     f"{vals['own_p99_us'] / vals['own_p50_us']:>14.2f}")
+        print(line)
     if args.json:
         with open(args.json, "w") as fh:
             json.dump({"rounds": rounds, "context": context, "env": env}, fh, indent=1)
