@@ -195,10 +195,9 @@ struct Heads {
    private:
     friend struct Heads;
     typename Mlp<Scalar>::Workspace intra_ws_, inter_ws_;
-    RowMatrixX<Scalar> converted_;  // one chunk of rows x D, for token types other than Scalar
-    RowMatrixX<Scalar> summary_;    // V x D_c, read as one row of V·D_c
-    VectorX<Scalar> logits_;        // N
-    VectorX<Scalar> intra_, inter_;
+    RowMatrixX<Scalar> converted_;   // one chunk of rows x D, for token types other than Scalar
+    RowMatrixX<Scalar> summary_;     // V x D_c, read as one row of V·D_c
+    VectorX<Scalar> intra_, inter_;  // the logits, then their sigmoid in place
   };
 
   /// Allocates the scratch for scoring observations of `layout`.
@@ -210,7 +209,6 @@ struct Heads {
     ws.inter_ws_ = inter.make_workspace(1);
     ws.converted_.resize(chunk, token_dim());
     ws.summary_.resize(V, summary_dim());
-    ws.logits_.resize(N);
     ws.intra_.resize(N);
     ws.inter_.resize(V);
     return ws;
@@ -258,7 +256,7 @@ template <class T>
 void Heads<Scalar>::score(const ViewLayout& layout, const T* tokens, Index stride, const T* cls,
                           Index cls_stride, Workspace& ws) const noexcept {
   const Index N = layout.num_tokens(), V = layout.num_views(), D = token_dim();
-  BFA_ASSERT(ws.logits_.size() == N && ws.inter_.size() == V);
+  BFA_ASSERT(ws.intra_.size() == N && ws.inter_.size() == V);
   const MeanSummaries<Scalar> means{layout, D, ws.summary_.data()};
   if (cls != nullptr) {
     ws.summary_ = ConstRowMap<T>(cls, V, summary_dim(), Eigen::OuterStride<>(cls_stride))
@@ -282,9 +280,9 @@ void Heads<Scalar>::score(const ViewLayout& layout, const T* tokens, Index strid
       x_stride = D;
     }
     if (cls == nullptr) means.add(x, x_stride, r0, r0 + rows);
-    intra.forward(x, x_stride, rows, ws.logits_.data() + r0, 1, ws.intra_ws_);
+    intra.forward(x, x_stride, rows, ws.intra_.data() + r0, 1, ws.intra_ws_);
   }
-  ws.intra_ = ws.logits_.array().logistic();
+  ws.intra_ = ws.intra_.array().logistic();
   if (cls == nullptr) means.finish();
   inter.forward(ws.summary_.data(), ws.summary_.size(), 1, ws.inter_.data(), V, ws.inter_ws_);
   ws.inter_ = ws.inter_.array().logistic();
