@@ -1,0 +1,1 @@
+# The LibTorch runtime example (issue 13): being written.

@@ -1,0 +1,1 @@
+# The Python module (issue 12): being written.
