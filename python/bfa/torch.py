@@ -317,31 +317,9 @@ def _view_sizes(layout: Any) -> Tuple[int, ...]:
     """N_v of every view, from a bfa.ViewLayout or a sequence of (H_v, W_v)."""
     if layout is None:
         raise ValueError("layout is needed (a bfa.ViewLayout or a sequence of (H_v, W_v) grids)")
-    grids = getattr(layout, "grids", None)
-    if grids is not None and not isinstance(layout, (list, tuple)):
-        grids = grids() if callable(grids) else grids
-        sizes = []
-        for g in grids:
-            if hasattr(g, "rows") and hasattr(g, "cols"):
-                sizes.append(int(g.rows) * int(g.cols))
-            else:
-                h, w = g
-                sizes.append(int(h) * int(w))
-        return tuple(sizes)
-    if isinstance(layout, (str, bytes)) or not isinstance(layout, Sequence):
-        raise TypeError(
-            f"layout must be a bfa.ViewLayout or a sequence of (H_v, W_v), got {type(layout).__name__}"
-        )
-    if len(layout) == 0:
-        raise ValueError("layout has no view (V=0)")
-    sizes = []
-    for v, g in enumerate(layout):
-        if isinstance(g, (str, bytes)) or not isinstance(g, Sequence) or len(g) != 2:
-            raise TypeError(f"layout[{v}] must be a grid (H_v, W_v), got {g!r}")
-        h = _check_count(g[0], f"layout[{v}] H")
-        w = _check_count(g[1], f"layout[{v}] W")
-        sizes.append(h * w)
-    return tuple(sizes)
+    if not isinstance(layout, (list, tuple)) and hasattr(layout, "grids"):
+        layout = layout.grids  # a bfa.ViewLayout: [(H_v, W_v), ...]
+    return tuple(h * w for h, w in _view_grids(layout))
 
 
 def _param_dtype(info: _HeadsInfo) -> torch.dtype:
@@ -753,15 +731,18 @@ def load_heads(path: Any, *, dtype: Optional[torch.dtype] = None) -> Heads:
 
 
 def _core():
-    import bfa as core  # the compiled module, re-exported by the package
+    import bfa as core  # the package, which re-exports the compiled module
 
     if not hasattr(core, "Pruner"):
-        raise ImportError("bfa.torch.prune needs bfa's compiled module (bfa.Pruner), which is not importable")
+        raise ImportError("this needs bfa's compiled module (bfa._bfa), which is not importable")
     return core
 
 
-# module -> (key, bfa.Heads, {pruner key: bfa.Pruner}); the key changes with the weights
-_CACHE: "weakref.WeakKeyDictionary[nn.Module, tuple]" = weakref.WeakKeyDictionary()
+# module -> (weights key, bfa.Heads, {pruner key: bfa.Pruner}); the key changes with the
+# weights (an optimizer step or load_state_dict bumps the tensors' version counters)
+_CACHE: "weakref.WeakKeyDictionary[nn.Module, list]" = weakref.WeakKeyDictionary()
+# compiled bfa.Heads passed as they are: id -> (heads, {pruner key: bfa.Pruner}), a few
+_CORE_CACHE: dict = {}
 
 
 def _weights_key(heads: nn.Module) -> tuple:
@@ -771,37 +752,161 @@ def _weights_key(heads: nn.Module) -> tuple:
     )
 
 
-def to_bfa_heads(heads: nn.Module):
-    """The compiled ``bfa.Heads`` with this module's weights (in float64 when the module
-    is float64, else float32, losslessly from the module's dtype).
-
-    Cached per module: the conversion runs again only after the weights change (an
-    optimizer step, ``load_state_dict``)."""
+def _converted(heads: nn.Module) -> list:
     core = _core()
-    if isinstance(heads, core.Heads):
-        return heads
     info = _describe(heads)
     key = _weights_key(heads)
     hit = _CACHE.get(heads)
     if hit is not None and hit[0] == key:
-        return hit[1]
-    tensors = _head_tensors(info, None)
+        return hit
+    # Through the heads file and the library's own loader (its checks and messages), in
+    # each parameter's dtype: lossless, the loader converts every dtype to float64.
     with tempfile.TemporaryDirectory(prefix="bfa-heads-") as d:
         path = os.path.join(d, "heads.safetensors")
-        _write_safetensors(path, tensors, {"activation": info.activation})
+        _write_safetensors(path, _head_tensors(info, None), {"activation": info.activation})
         converted = core.Heads.load(path)
-    _CACHE[heads] = (key, converted, {})
-    return converted
+    entry = [key, converted, {}]
+    _CACHE[heads] = entry
+    return entry
+
+
+def to_bfa_heads(heads: nn.Module):
+    """The compiled ``bfa.Heads`` holding this module's weights (float64, converted
+    losslessly from the module's dtype), for ``bfa.Pruner``, ``bfa.aux_loss``,
+    ``Heads.score`` or ``Heads.save``.
+
+    Cached per module: the conversion runs again only after the weights change (an
+    optimizer step, ``load_state_dict``: anything that bumps a tensor's version)."""
+    core = _core()
+    if isinstance(heads, core.Heads):
+        return heads
+    return _converted(heads)[1]
 
 
 class Pruned(NamedTuple):
     """What :func:`prune` returns."""
 
-    tokens: torch.Tensor  #: [K, D] (or [B, K, D]) rows `kept` of the input, same dtype
-    kept: torch.Tensor  #: [K] (or [B, K]) int64 global indices, ascending
-    selection: Any  #: the bfa.Selection (a list of them for a batch)
+    tokens: torch.Tensor  #: [K, D] (or [B, K, D]): rows `kept` of the input, its dtype
+    kept: torch.Tensor  #: [K] (or [B, K]) int64 global indices, ascending (position ids)
+    selection: Any  #: the bfa.Selection (a list of B of them for a batch)
 
 
-def prune(tokens: torch.Tensor, heads: Any, layout: Any, cls: Optional[torch.Tensor] = None, **kwargs) -> Pruned:
-    """Placeholder until the compiled module's Pruner API is wired in."""
-    raise NotImplementedError
+_OPTION_NAMES = ("alpha", "beta", "saw", "eps", "normalization", "strict")
+
+
+def prune(
+    tokens: torch.Tensor,
+    heads: Any,
+    layout: Any,
+    cls: Optional[torch.Tensor] = None,
+    *,
+    options: Any = None,
+    out: Optional[torch.Tensor] = None,
+    side: Sequence[Any] = (),
+    threads: int = 1,
+    precision: Optional[str] = None,
+    **selection: Any,
+) -> Pruned:
+    """BFA++ pruning of torch CPU tensors by the C++ pruner (``bfa.Pruner``).
+
+    Args:
+        tokens: [N, D] or [B, N, D] CPU tensor, float32/float64/float16/bfloat16, any row
+            stride with a contiguous last axis; read in place through DLPack (no copy).
+        heads: a :class:`Heads` (converted once to ``bfa.Heads`` and cached until its
+            weights change) or a ``bfa.Heads``.
+        layout: ``bfa.ViewLayout`` or a sequence of (H_v, W_v).
+        cls: [V, D_c] (or [B, V, D_c]) summary rows of the tokens' dtype, or None for the
+            per-view token means.
+        options: a ``bfa.SelectionOptions``; or give its fields as keywords (alpha, beta,
+            saw, eps, normalization, strict), not both.
+        out: [K, D] (or [B, K, D]) tensor of the tokens' dtype written in place; None
+            allocates one.
+        side: arrays of N rows gathered with the tokens (``bfa.Pruner.prune``'s side).
+        threads: threads of a batch (``prune_batch``).
+        precision: 'float32' (Pruner<float>) or 'float64'; None: 'float64' for float64
+            heads, else 'float32'.
+
+    Returns:
+        :class:`Pruned` (tokens, kept int64, selection). The pruner is cached per
+        (heads, layout, options, batch size, threads, precision), so a loop pays its
+        configuration once.
+    """
+    core = _core()
+    if not isinstance(tokens, torch.Tensor):
+        raise TypeError(f"tokens must be a torch.Tensor, got {type(tokens).__name__}")
+    if tokens.device.type != "cpu":
+        raise ValueError(f"tokens must be in CPU memory, got device {tokens.device} (move them with .cpu())")
+    if tokens.dim() not in (2, 3):
+        raise ValueError(f"tokens must be [N, D] or [B, N, D], got shape {list(tokens.shape)}")
+    for name, t in (("cls", cls), ("out", out)):
+        if t is not None:
+            if not isinstance(t, torch.Tensor):
+                raise TypeError(f"{name} must be a torch.Tensor or None, got {type(t).__name__}")
+            if t.device.type != "cpu":
+                raise ValueError(f"{name} must be in CPU memory, got device {t.device}")
+    unknown = set(selection) - set(_OPTION_NAMES)
+    if unknown:
+        raise TypeError(f"prune() got unexpected keyword arguments {sorted(unknown)}")
+    if options is not None and selection:
+        raise TypeError("give either options or its fields (alpha, beta, ...), not both")
+    if options is None:
+        options = core.SelectionOptions(**selection)
+    elif not isinstance(options, core.SelectionOptions):
+        raise TypeError(f"options must be a bfa.SelectionOptions, got {type(options).__name__}")
+    if not isinstance(layout, core.ViewLayout):
+        layout = core.ViewLayout([tuple(g) for g in _view_grids(layout)])
+    threads = _check_count(threads, "threads")
+    if isinstance(heads, core.Heads):
+        bfa_heads, dtype = heads, torch.float64
+        entry = _CORE_CACHE.get(id(heads))
+        if entry is None or entry[0] is not heads:
+            if len(_CORE_CACHE) >= 8:
+                _CORE_CACHE.pop(next(iter(_CORE_CACHE)))
+            entry = _CORE_CACHE[id(heads)] = [heads, {}]
+        pruners = entry[1]
+    else:
+        _, bfa_heads, pruners = _converted(heads)
+        dtype = _param_dtype(_describe(heads))
+    if precision is None:
+        precision = "float64" if dtype == torch.float64 else "float32"
+    batch = tokens.shape[0] if tokens.dim() == 3 else 0
+    key = (
+        tuple(layout.grids),
+        tuple(options.alpha), options.beta, options.saw, options.eps, options.normalization, options.strict,
+        max(batch, 1), threads, precision,
+    )
+    pruner = pruners.get(key)
+    if pruner is None:
+        pruner = core.Pruner(bfa_heads, layout, options, max_batch=max(batch, 1), threads=threads, precision=precision)
+        pruners[key] = pruner
+    # Inference: DLPack refuses tensors that require grad; detach() shares the memory.
+    x = tokens.detach()
+    c = None if cls is None else cls.detach()
+    if tokens.dim() == 3:
+        pruned, selections = pruner.prune_batch(x, c, out, side)
+        kept = torch.stack([torch.from_numpy(s.kept) for s in selections]) if selections else torch.empty(0, pruner.output_size, dtype=torch.int64)
+        return Pruned(_as_tensor(pruned), kept, list(selections))
+    pruned, sel = pruner.prune(x, c, out, side)
+    return Pruned(_as_tensor(pruned), torch.from_numpy(sel.kept), sel)
+
+
+def _as_tensor(a: Any) -> torch.Tensor:
+    if isinstance(a, torch.Tensor):
+        return a
+    return torch.from_dlpack(a) if hasattr(a, "__dlpack__") else torch.as_tensor(a)
+
+
+def _view_grids(layout: Any) -> Tuple[Tuple[int, int], ...]:
+    """(H_v, W_v) of every view, checked."""
+    if isinstance(layout, (str, bytes)) or not isinstance(layout, Sequence):
+        raise TypeError(
+            f"layout must be a bfa.ViewLayout or a sequence of (H_v, W_v), got {type(layout).__name__}"
+        )
+    if len(layout) == 0:
+        raise ValueError("layout has no view (V=0)")
+    grids = []
+    for v, g in enumerate(layout):
+        if isinstance(g, (str, bytes)) or not isinstance(g, Sequence) or len(g) != 2:
+            raise TypeError(f"layout[{v}] must be a grid (H_v, W_v), got {g!r}")
+        grids.append((_check_count(g[0], f"layout[{v}] H"), _check_count(g[1], f"layout[{v}] W")))
+    return tuple(grids)

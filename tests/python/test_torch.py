@@ -377,3 +377,224 @@ def test_save_and_load_errors(tmp_path):
         with pytest.raises(ValueError, match=match) as e:
             bt.load_heads(p)
         assert str(p) in str(e.value), name
+
+
+# ------------------------------------------------------------------------------------
+# Against the compiled module: bfa.Heads.score, bfa.aux_loss (train.hpp), bfa.Pruner
+# ------------------------------------------------------------------------------------
+
+
+@pytest.fixture
+def core():
+    import bfa
+
+    if not hasattr(bfa, "Pruner"):
+        pytest.skip("bfa's compiled module is not built")
+    return bfa
+
+
+CONFIGS = [
+    # activation, intra_hidden, inter_hidden, with_cls
+    ("gelu", (16,), (8,), False),
+    ("relu", (), (), True),
+    ("gelu_tanh", (9, 6), (5, 4), False),
+    ("silu", (11, 7, 3), (6,), True),
+]
+
+
+@pytest.mark.parametrize("activation,intra_hidden,inter_hidden,with_cls", CONFIGS)
+def test_forward_equals_bfa_heads_score(core, activation, intra_hidden, inter_hidden, with_cls):
+    h = _seeded(11, 8, 3, 5 if with_cls else None, intra_hidden, inter_hidden, activation)
+    g = torch.Generator().manual_seed(12)
+    tokens = torch.randn(N, 8, generator=g, dtype=torch.float64)
+    cls = torch.randn(3, 5, generator=g, dtype=torch.float64) if with_cls else None
+    ref_i, ref_e = bt.to_bfa_heads(h).score(core.ViewLayout(LAYOUT), tokens, cls)
+    with torch.no_grad():
+        si, se = h(tokens, core.ViewLayout(LAYOUT), cls)
+    assert (si - torch.from_numpy(ref_i)).abs().max().item() <= 1e-12
+    assert (se - torch.from_numpy(ref_e)).abs().max().item() <= 1e-12
+
+
+def _close(a, b, tol=1e-9):
+    a, b = torch.as_tensor(a, dtype=torch.float64), torch.as_tensor(b, dtype=torch.float64)
+    assert a.shape == b.shape
+    scale = max(1.0, b.abs().max().item()) if b.numel() else 1.0
+    assert (a - b).abs().max().item() <= tol * scale if a.numel() else True
+
+
+@pytest.mark.parametrize("activation,intra_hidden,inter_hidden,with_cls", CONFIGS)
+@pytest.mark.parametrize("batch", [None, 3])
+def test_aux_loss_equals_train_hpp(core, activation, intra_hidden, inter_hidden, with_cls, batch):
+    """Value and every gradient (heads, tokens, cls) equal the C++ trainer's, in double."""
+    h = _seeded(13, 8, 3, 5 if with_cls else None, intra_hidden, inter_hidden, activation)
+    g = torch.Generator().manual_seed(14)
+    lead = () if batch is None else (batch,)
+    tokens = torch.randn(*lead, N, 8, generator=g, dtype=torch.float64, requires_grad=True)
+    cls = torch.randn(*lead, 3, 5, generator=g, dtype=torch.float64, requires_grad=True) if with_cls else None
+    y = (torch.rand(*lead, N, generator=g) > 0.6).double()
+    y[..., 0] = 0.3  # a soft label
+    yv = (torch.rand(*lead, 3, generator=g) > 0.5).double()
+    parts = bt.aux_loss(h, tokens, y, yv, LAYOUT, cls, 0.25, 0.05, return_parts=True)
+    parts.total.backward()
+    ref = core.aux_loss(
+        bt.to_bfa_heads(h), tokens.detach(), y, yv, core.ViewLayout(LAYOUT),
+        None if cls is None else cls.detach(), lambda_inter=0.25, lambda_intra=0.05,
+    )
+    _close(parts.total.item(), ref.loss)
+    _close(parts.intra.item(), ref.intra)
+    _close(parts.inter.item(), ref.inter)
+    params = dict(h.named_parameters())
+    assert set(ref.grads) == set(params)
+    for name, p in params.items():
+        _close(p.grad, ref.grads[name])
+    _close(tokens.grad, ref.d_tokens)
+    if cls is not None:
+        _close(cls.grad, ref.d_cls)
+
+
+def test_aux_loss_fails_when_the_normalisation_is_wrong(core):
+    """The comparison above can fail: a loss off by the batch normalisation is caught."""
+    h = _seeded(15, 8, 3, None, (4,), (3,), "gelu")
+    t = torch.randn(2, N, 8, dtype=torch.float64)
+    y, yv = torch.zeros(2, N, dtype=torch.float64), torch.ones(2, 3, dtype=torch.float64)
+    ref = core.aux_loss(bt.to_bfa_heads(h), t, y, yv, core.ViewLayout(LAYOUT))
+    wrong = bt.aux_loss(h, t, y, yv, LAYOUT, return_parts=True)
+    with pytest.raises(AssertionError):
+        _close(wrong.intra.item() * 2, ref.intra)  # a sum over the batch instead of the mean
+    with pytest.raises(AssertionError):
+        _close(wrong.inter.item() * 3, ref.inter)  # a sum over views instead of the mean
+
+
+def _task(seed, batch, d=8, layout=LAYOUT):
+    """Tokens whose first channel says which patches matter, labels to match."""
+    g = torch.Generator().manual_seed(seed)
+    n = sum(h * w for h, w in layout)
+    t = torch.randn(batch, n, d, generator=g)
+    y = (t[..., 0] > 0.5).float()
+    t[..., 1] += 2 * y
+    yv = torch.ones(batch, len(layout))
+    yv[:, 1] = 0.0
+    return t, y, yv
+
+
+def test_train_save_load_prune(core, tmp_path):
+    """Heads trained a few steps with bfa.torch, saved, then loaded by the CLI and by
+    bfa.Pruner: the same kept indices as bfa.torch.prune."""
+    torch.manual_seed(16)
+    h = bt.Heads(8, 3, intra_hidden=(16,), inter_hidden=(8,), activation="gelu")
+    opt = torch.optim.Adam(h.parameters(), lr=1e-2)
+    t, y, yv = _task(17, 8)
+    losses = []
+    for _ in range(20):
+        opt.zero_grad()
+        loss = bt.aux_loss(h, t, y, yv, LAYOUT)
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert losses[-1] < 0.7 * losses[0]
+    path = tmp_path / "trained.safetensors"
+    bt.save_heads(h, path)
+    obs = t[0].double()
+    layout = core.ViewLayout(LAYOUT)
+    loaded = core.Heads.load(str(path))
+    _, sel64 = core.Pruner(loaded, layout, precision="float64").prune(obs)
+    mine64 = bt.prune(obs, h, LAYOUT, precision="float64")
+    assert torch.equal(mine64.kept, torch.from_numpy(sel64.kept))
+    assert torch.equal(mine64.tokens, obs[mine64.kept])
+    # float32 end to end: the module's own path equals bfa.Pruner on the saved file
+    _, sel32 = core.Pruner(loaded, layout).prune(t[0])
+    mine32 = bt.prune(t[0], h, layout)
+    assert mine32.kept.dtype == torch.int64
+    assert torch.equal(mine32.kept, torch.from_numpy(sel32.kept))
+    if os.environ.get("BFA_CLI"):
+        _write_tokens(tmp_path / "obs.safetensors", LAYOUT, obs)
+        j = _run_cli("prune", "--weights", str(path), "--tokens", str(tmp_path / "obs.safetensors"))
+        assert j["kept"] == mine64.kept.tolist()
+        assert j["K"] == len(mine64.kept)
+
+
+def test_prune_cache_follows_the_weights(core):
+    h = _seeded(18, 8, 3, None, (4,), (3,), "silu", dtype=torch.float32)
+    first = bt.to_bfa_heads(h)
+    assert bt.to_bfa_heads(h) is first
+    opt = torch.optim.SGD(h.parameters(), lr=0.5)
+    t, y, yv = _task(19, 2)
+    bt.aux_loss(h, t, y, yv, LAYOUT).backward()
+    opt.step()
+    second = bt.to_bfa_heads(h)
+    assert second is not first
+    for name, value in second.to_tensors().items():
+        assert torch.equal(torch.from_numpy(value), h.state_dict()[name].double()), name
+    h.load_state_dict(_seeded(20, 8, 3, None, (4,), (3,), "silu", dtype=torch.float32).state_dict())
+    assert bt.to_bfa_heads(h) is not second
+
+
+def test_prune_batch_and_out(core):
+    h = _seeded(21, 8, 3, 5, (6,), (4,), "relu", dtype=torch.float32)
+    t, _, _ = _task(22, 3)
+    cls = torch.randn(3, 3, 5)
+    r = bt.prune(t, h, LAYOUT, cls, threads=2, beta=0.4)
+    k = r.kept.shape[1]
+    assert r.tokens.shape == (3, k, 8) and r.kept.shape == (3, k) and len(r.selection) == 3
+    for b in range(3):
+        one = bt.prune(t[b], h, LAYOUT, cls[b], beta=0.4)
+        assert torch.equal(one.kept, r.kept[b])
+        assert torch.equal(one.tokens, r.tokens[b])
+        assert torch.equal(one.tokens, t[b][one.kept])
+    out = torch.empty(k, 8)
+    again = bt.prune(t[0], h, LAYOUT, cls[0], out=out, options=core.SelectionOptions(beta=0.4))
+    assert again.tokens.data_ptr() == out.data_ptr()
+    assert torch.equal(out, r.tokens[0])
+    # a strided view of the tokens (every other row of a wider buffer's first 8 columns)
+    wide = torch.zeros(N, 12)
+    wide[:, :8] = t[0]
+    strided = bt.prune(wide[:, :8], h, LAYOUT, cls[0], beta=0.4)
+    assert torch.equal(strided.kept, r.kept[0])
+
+
+def test_bf16_tokens(core):
+    """bf16 tokens: converted exactly to the heads' dtype, as the C++ heads convert them."""
+    h = _seeded(23, 8, 3, None, (6,), (4,), "gelu_tanh", dtype=torch.float32)
+    t, y, yv = _task(24, 2)
+    t16 = t.to(torch.bfloat16)
+    with torch.no_grad():
+        for a, b in zip(h(t16, LAYOUT), h(t16.float(), LAYOUT)):
+            assert torch.equal(a, b)
+    r16 = bt.prune(t16[0], h, LAYOUT)
+    r32 = bt.prune(t16[0].float(), h, LAYOUT)
+    assert r16.tokens.dtype == torch.bfloat16
+    assert torch.equal(r16.kept, r32.kept)
+    assert torch.equal(r16.tokens, t16[0][r16.kept])
+    _, sel = core.Pruner(bt.to_bfa_heads(h), core.ViewLayout(LAYOUT)).prune(t16[0])
+    assert torch.equal(r16.kept, torch.from_numpy(sel.kept))
+    # the loss backpropagates into bf16 tokens (an encoder in bf16)
+    t16.requires_grad_(True)
+    loss = bt.aux_loss(h, t16, y, yv, LAYOUT)
+    assert loss.dtype == torch.float32
+    loss.backward()
+    assert t16.grad is not None and t16.grad.dtype == torch.bfloat16
+
+
+def test_prune_errors(core):
+    h = _seeded(25, 8, 3, None, (6,), (4,), "gelu", dtype=torch.float32)
+    t = torch.randn(N, 8)
+    cases = [
+        (lambda: bt.prune(t.numpy(), h, LAYOUT), TypeError, "tokens must be a torch.Tensor, got ndarray"),
+        (lambda: bt.prune(torch.empty(N, 8, device="meta"), h, LAYOUT), ValueError, "tokens must be in CPU memory, got device meta"),
+        (lambda: bt.prune(t[0], h, LAYOUT), ValueError, r"tokens must be \[N, D\] or \[B, N, D\]"),
+        (lambda: bt.prune(t, h, LAYOUT, cls=[1.0]), TypeError, "cls must be a torch.Tensor or None"),
+        (lambda: bt.prune(t, h, LAYOUT, gamma=1), TypeError, r"unexpected keyword arguments \['gamma'\]"),
+        (lambda: bt.prune(t, h, LAYOUT, options=core.SelectionOptions(), beta=0.1), TypeError, "not both"),
+        (lambda: bt.prune(t, h, LAYOUT, options={"beta": 0.1}), TypeError, "options must be a bfa.SelectionOptions"),
+        (lambda: bt.prune(t, h, LAYOUT, threads=0), ValueError, "threads=0 must be >= 1"),
+        (lambda: bt.prune(t, h, "3x16x16"), TypeError, "layout must be a bfa.ViewLayout or a sequence"),
+        (lambda: bt.prune(t, torch.nn.Linear(8, 1), LAYOUT), TypeError, "has no 'intra' member"),
+        (lambda: bt.prune(t, h, LAYOUT, beta=1.5), ValueError, "beta"),
+        (lambda: bt.prune(t[:18], h, LAYOUT), ValueError, "18"),
+        (lambda: bt.prune(t[:, :7], h, LAYOUT), ValueError, "D=7"),
+        (lambda: bt.prune(t.long(), h, LAYOUT), TypeError, "int64"),
+        (lambda: bt.prune(t, h, LAYOUT, out=torch.empty(3, 8)), ValueError, "out"),
+    ]
+    for call, error, match in cases:
+        with pytest.raises(error, match=match):
+            call()
