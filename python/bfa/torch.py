@@ -42,6 +42,7 @@ __all__ = [
     "Heads",
     "Pruned",
     "aux_loss",
+    "from_bfa_heads",
     "load_heads",
     "prune",
     "save_heads",
@@ -258,7 +259,6 @@ class Heads(nn.Module):
         act = _parse_activation(activation)
         factory = {"device": device, "dtype": dtype}
         self.activation = act
-        self.mean_summaries = summary_dim is None
         self.intra = _mlp([d, *_check_widths(intra_hidden, "intra_hidden"), 1], act, **factory)
         self.inter = _mlp([v * dc, *_check_widths(inter_hidden, "inter_hidden"), v], act, **factory)
 
@@ -709,20 +709,35 @@ def load_heads(path: Any, *, dtype: Optional[torch.dtype] = None) -> Heads:
         activation = _parse_activation(metadata.get("activation", "gelu"))
     except ValueError as e:
         raise ValueError(f"{name}: metadata activation: {e}") from None
+    return _heads_from_tensors(tensors, activation, name, dtype)
+
+
+def _heads_from_tensors(tensors: dict, activation: str, name: str, dtype: Optional[torch.dtype]) -> Heads:
     heads = Heads.__new__(Heads)
     nn.Module.__init__(heads)
     heads.activation = activation
     heads.intra = _read_mlp(tensors, "intra", activation, name, dtype)
     heads.inter = _read_mlp(tensors, "inter", activation, name, dtype)
     try:
-        info = _describe(heads)
+        _describe(heads)
     except ValueError as e:
         raise ValueError(f"{name}: {e}") from None
-    heads.mean_summaries = info.summary_dim == info.token_dim
     for p in heads.parameters():
         if not bool(torch.isfinite(p).all()):
             raise ValueError(f"{name}: a weight or bias holds a NaN or Inf")
     return heads
+
+
+def from_bfa_heads(heads: Any, *, dtype: Optional[torch.dtype] = torch.float64) -> Heads:
+    """A :class:`Heads` module with the weights of a compiled ``bfa.Heads`` (from
+    ``bfa.Heads.random``, ``load`` or ``bfa.fit`` on frozen features), to fine-tune in
+    PyTorch. dtype: the parameters' dtype (float64, the compiled heads', by default)."""
+    core = _core()
+    if not isinstance(heads, core.Heads):
+        raise TypeError(f"heads must be a bfa.Heads, got {type(heads).__name__}")
+    dtype = _stored_dtype(dtype)
+    tensors = {k: torch.from_numpy(v) for k, v in heads.to_tensors().items()}
+    return _heads_from_tensors(tensors, heads.activation, "bfa.Heads", dtype)
 
 
 # ---------------------------------------------------------------------------------------
@@ -884,10 +899,13 @@ def prune(
     c = None if cls is None else cls.detach()
     if tokens.dim() == 3:
         pruned, selections = pruner.prune_batch(x, c, out, side)
-        kept = torch.stack([torch.from_numpy(s.kept) for s in selections]) if selections else torch.empty(0, pruner.output_size, dtype=torch.int64)
+        kept = torch.empty(len(selections), pruner.output_size, dtype=torch.int64)
+        for b, s in enumerate(selections):
+            kept[b] = torch.as_tensor(s.kept)
         return Pruned(_as_tensor(pruned), kept, list(selections))
     pruned, sel = pruner.prune(x, c, out, side)
-    return Pruned(_as_tensor(pruned), torch.from_numpy(sel.kept), sel)
+    # A copy of K indices: the selection's array is read-only, a torch tensor never is.
+    return Pruned(_as_tensor(pruned), torch.tensor(sel.kept, dtype=torch.int64), sel)
 
 
 def _as_tensor(a: Any) -> torch.Tensor:

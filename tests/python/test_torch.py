@@ -499,13 +499,13 @@ def test_train_save_load_prune(core, tmp_path):
     loaded = core.Heads.load(str(path))
     _, sel64 = core.Pruner(loaded, layout, precision="float64").prune(obs)
     mine64 = bt.prune(obs, h, LAYOUT, precision="float64")
-    assert torch.equal(mine64.kept, torch.from_numpy(sel64.kept))
+    assert torch.equal(mine64.kept, torch.tensor(sel64.kept))
     assert torch.equal(mine64.tokens, obs[mine64.kept])
     # float32 end to end: the module's own path equals bfa.Pruner on the saved file
     _, sel32 = core.Pruner(loaded, layout).prune(t[0])
     mine32 = bt.prune(t[0], h, layout)
     assert mine32.kept.dtype == torch.int64
-    assert torch.equal(mine32.kept, torch.from_numpy(sel32.kept))
+    assert torch.equal(mine32.kept, torch.tensor(sel32.kept))
     if os.environ.get("BFA_CLI"):
         _write_tokens(tmp_path / "obs.safetensors", LAYOUT, obs)
         j = _run_cli("prune", "--weights", str(path), "--tokens", str(tmp_path / "obs.safetensors"))
@@ -566,7 +566,7 @@ def test_bf16_tokens(core):
     assert torch.equal(r16.kept, r32.kept)
     assert torch.equal(r16.tokens, t16[0][r16.kept])
     _, sel = core.Pruner(bt.to_bfa_heads(h), core.ViewLayout(LAYOUT)).prune(t16[0])
-    assert torch.equal(r16.kept, torch.from_numpy(sel.kept))
+    assert torch.equal(r16.kept, torch.tensor(sel.kept))
     # the loss backpropagates into bf16 tokens (an encoder in bf16)
     t16.requires_grad_(True)
     loss = bt.aux_loss(h, t16, y, yv, LAYOUT)
@@ -598,3 +598,20 @@ def test_prune_errors(core):
     for call, error, match in cases:
         with pytest.raises(error, match=match):
             call()
+
+
+def test_from_bfa_heads_round_trip(core):
+    """Heads made (or fitted) by the compiled module become a module with the same scores."""
+    ch = core.Heads.random(8, 3, 5, [7, 4], [6], "gelu_tanh", seed=3)
+    m = bt.from_bfa_heads(ch)
+    assert m.activation == "gelu_tanh" and (m.token_dim, m.num_views, m.summary_dim) == (8, 3, 5)
+    assert all(p.dtype == torch.float64 for p in m.parameters())
+    t, c = torch.randn(N, 8, dtype=torch.float64), torch.randn(3, 5, dtype=torch.float64)
+    ri, re = ch.score(core.ViewLayout(LAYOUT), t, c)
+    with torch.no_grad():
+        si, se = m(t, LAYOUT, c)
+    assert (si - torch.from_numpy(ri)).abs().max().item() <= 1e-12
+    assert (se - torch.from_numpy(re)).abs().max().item() <= 1e-12
+    assert bt.from_bfa_heads(ch, dtype=torch.float32).intra[0].weight.dtype == torch.float32
+    with pytest.raises(TypeError, match="heads must be a bfa.Heads, got Heads"):
+        bt.from_bfa_heads(m)
