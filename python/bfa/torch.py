@@ -900,12 +900,15 @@ def prune(
     if tokens.dim() == 3:
         pruned, selections = pruner.prune_batch(x, c, out, side)
         kept = torch.empty(len(selections), pruner.output_size, dtype=torch.int64)
+        rows = kept.numpy()  # shares kept's memory
         for b, s in enumerate(selections):
-            kept[b] = torch.as_tensor(s.kept)
+            rows[b] = s.kept
         return Pruned(_as_tensor(pruned), kept, list(selections))
     pruned, sel = pruner.prune(x, c, out, side)
     # A copy of K indices: the selection's array is read-only, a torch tensor never is.
-    return Pruned(_as_tensor(pruned), torch.tensor(sel.kept, dtype=torch.int64), sel)
+    kept = torch.empty(len(sel.kept), dtype=torch.int64)
+    kept.numpy()[:] = sel.kept
+    return Pruned(_as_tensor(pruned), kept, sel)
 
 
 def _as_tensor(a: Any) -> torch.Tensor:

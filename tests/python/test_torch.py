@@ -103,7 +103,7 @@ def test_activation_modules():
     ],
 )
 def test_forward_equals_cli_scores(tmp_path, activation, intra_hidden, inter_hidden, with_cls):
-    cli = _cli()  # noqa: F841  (skip early)
+    _cli()  # skips when the CLI is not built
     dc = 5 if with_cls else None
     h = _seeded(1, 8, 3, dc, intra_hidden, inter_hidden, activation)
     g = torch.Generator().manual_seed(2)
