@@ -1,1 +1,68 @@
-# The Python module (issue 12): being written.
+# The Python module `bfa._bfa` (pybind11, for Debian's /usr/bin/python3) and the package
+# `bfa` around it (python/bfa/*.py). docs/python.md describes the layout:
+#
+#   build tree   ${PROJECT_BINARY_DIR}/python/bfa/   the extension and links to python/bfa/*.py
+#                (PYTHONPATH=${PROJECT_BINARY_DIR}/python)
+#   install      ${CMAKE_INSTALL_PREFIX}/${BFA_PYTHON_INSTALL_DIR}/bfa/
+#
+# Three translation units: the core classes, the rest of the API, and the CLI's episode
+# files (compiled again here, position-independent, so the module reads what the CLI writes).
+set(BFA_PYTHON_EXECUTABLE /usr/bin/python3 CACHE FILEPATH
+    "Python interpreter the module is built for (Debian's, with numpy)")
+set(BFA_PYTHON_INSTALL_DIR lib/python3/dist-packages CACHE STRING
+    "Install directory of the bfa package, relative to CMAKE_INSTALL_PREFIX")
+
+set(Python_EXECUTABLE ${BFA_PYTHON_EXECUTABLE} CACHE FILEPATH "" FORCE)
+set(PYBIND11_FINDPYTHON ON)
+find_package(Python COMPONENTS Interpreter Development.Module REQUIRED)
+if(NOT TARGET pybind11::module)
+  find_package(pybind11 2.6 CONFIG REQUIRED)
+endif()
+find_path(BFA_DLPACK_INCLUDE_DIR dlpack/dlpack.h REQUIRED)
+if(NOT TARGET CLI11::CLI11)
+  find_package(CLI11 CONFIG REQUIRED)
+endif()
+
+set(package_dir ${PROJECT_BINARY_DIR}/python/bfa)
+pybind11_add_module(bfa_python MODULE
+  module_core.cpp
+  module_extra.cpp
+  ${PROJECT_SOURCE_DIR}/src/cli/episode_files.cpp)
+set_target_properties(bfa_python PROPERTIES
+  OUTPUT_NAME _bfa
+  LIBRARY_OUTPUT_DIRECTORY ${package_dir})
+target_include_directories(bfa_python PRIVATE
+  ${CMAKE_CURRENT_SOURCE_DIR} ${PROJECT_SOURCE_DIR}/src/cli ${BFA_DLPACK_INCLUDE_DIR})
+target_link_libraries(bfa_python PRIVATE bfa::bfa CLI11::CLI11 nlohmann_json::nlohmann_json)
+target_compile_options(bfa_python PRIVATE $<$<CXX_COMPILER_ID:GNU,Clang>:-Wall -Wextra>)
+
+# The pure-Python files, linked next to the extension (edits show without a rebuild; a new
+# file is picked up at the next build through CONFIGURE_DEPENDS).
+file(GLOB bfa_python_sources CONFIGURE_DEPENDS ${PROJECT_SOURCE_DIR}/python/bfa/*.py)
+file(MAKE_DIRECTORY ${package_dir})
+foreach(src IN LISTS bfa_python_sources)
+  get_filename_component(name ${src} NAME)
+  file(CREATE_LINK ${src} ${package_dir}/${name} SYMBOLIC)
+endforeach()
+
+if(BFA_INSTALL)
+  install(TARGETS bfa_python LIBRARY DESTINATION ${BFA_PYTHON_INSTALL_DIR}/bfa)
+  install(FILES ${bfa_python_sources} DESTINATION ${BFA_PYTHON_INSTALL_DIR}/bfa)
+endif()
+
+# The pytest suite (tests/python), run by ctest with the build tree on PYTHONPATH. pytest
+# exits 5 when it collects nothing, which ctest counts as a failure.
+if(BFA_BUILD_TESTS AND BUILD_TESTING)
+  add_test(NAME python.pytest
+           COMMAND ${BFA_PYTHON_EXECUTABLE} -m pytest -q -p no:cacheprovider
+                   ${PROJECT_SOURCE_DIR}/tests/python
+           WORKING_DIRECTORY ${PROJECT_BINARY_DIR})
+  set(python_test_env
+      "PYTHONPATH=${PROJECT_BINARY_DIR}/python"
+      "BFA_TEST_DATA_DIR=${PROJECT_SOURCE_DIR}/tests/data"
+      "BFA_TEST_TMP=${PROJECT_BINARY_DIR}/tests/python-tmp")
+  if(TARGET bfa_cli)
+    list(APPEND python_test_env "BFA_CLI=$<TARGET_FILE:bfa_cli>")
+  endif()
+  set_tests_properties(python.pytest PROPERTIES ENVIRONMENT "${python_test_env}" TIMEOUT 600)
+endif()
