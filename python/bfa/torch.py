@@ -767,35 +767,37 @@ def _weights_key(heads: nn.Module) -> tuple:
     )
 
 
-def _converted(heads: nn.Module) -> list:
+def _export(heads: nn.Module, info: _HeadsInfo):
+    """A new bfa.Heads with the module's weights, through the heads file and the library's
+    own loader (its checks and messages), in each parameter's dtype: lossless, the loader
+    converts every dtype to float64."""
     core = _core()
+    with tempfile.TemporaryDirectory(prefix="bfa-heads-") as d:
+        path = os.path.join(d, "heads.safetensors")
+        _write_safetensors(path, _head_tensors(info, None), {"activation": info.activation})
+        return core.Heads.load(path)
+
+
+def _converted(heads: nn.Module) -> list:
+    """[weights key, bfa.Heads, {pruner key: bfa.Pruner}] of a module, from the cache
+    while its weights are unchanged."""
     info = _describe(heads)
     key = _weights_key(heads)
     hit = _CACHE.get(heads)
     if hit is not None and hit[0] == key:
         return hit
-    # Through the heads file and the library's own loader (its checks and messages), in
-    # each parameter's dtype: lossless, the loader converts every dtype to float64.
-    with tempfile.TemporaryDirectory(prefix="bfa-heads-") as d:
-        path = os.path.join(d, "heads.safetensors")
-        _write_safetensors(path, _head_tensors(info, None), {"activation": info.activation})
-        converted = core.Heads.load(path)
-    entry = [key, converted, {}]
+    entry = [key, _export(heads, info), {}]
     _CACHE[heads] = entry
     return entry
 
 
 def to_bfa_heads(heads: nn.Module):
-    """The compiled ``bfa.Heads`` holding this module's weights (float64, converted
-    losslessly from the module's dtype), for ``bfa.Pruner``, ``bfa.aux_loss``,
-    ``Heads.score`` or ``Heads.save``.
-
-    Cached per module: the conversion runs again only after the weights change (an
-    optimizer step, ``load_state_dict``: anything that bumps a tensor's version)."""
-    core = _core()
-    if isinstance(heads, core.Heads):
-        return heads
-    return _converted(heads)[1]
+    """A compiled ``bfa.Heads`` holding this module's weights (float64, converted
+    losslessly from the module's dtype), for ``bfa.Pruner``, ``bfa.aux_loss``, ``bfa.fit``,
+    ``Heads.score`` or ``Heads.save``. A new object, the caller's own (``bfa.fit`` trains
+    it in place); :func:`prune` keeps its own cached conversion."""
+    _core()
+    return _export(heads, _describe(heads))
 
 
 class Pruned(NamedTuple):

@@ -514,19 +514,59 @@ def test_train_save_load_prune(core, tmp_path):
 
 
 def test_prune_cache_follows_the_weights(core):
+    """prune converts the module once, and again after its weights change."""
     h = _seeded(18, 8, 3, None, (4,), (3,), "silu", dtype=torch.float32)
-    first = bt.to_bfa_heads(h)
-    assert bt.to_bfa_heads(h) is first
-    opt = torch.optim.SGD(h.parameters(), lr=0.5)
+    layout = core.ViewLayout(LAYOUT)
     t, y, yv = _task(19, 2)
+    first = bt._converted(h)
+    assert bt._converted(h) is first
+    bt.prune(t[0], h, layout)
+    assert len(first[2]) == 1  # the configured pruner is kept
+    bt.prune(t[1], h, layout)
+    assert len(first[2]) == 1 and bt._converted(h) is first
+    assert bt.to_bfa_heads(h) is not first[1]  # the caller's own object
+    opt = torch.optim.SGD(h.parameters(), lr=5.0)
     bt.aux_loss(h, t, y, yv, LAYOUT).backward()
     opt.step()
-    second = bt.to_bfa_heads(h)
+    second = bt._converted(h)
     assert second is not first
-    for name, value in second.to_tensors().items():
+    for name, value in second[1].to_tensors().items():
         assert torch.equal(torch.from_numpy(value), h.state_dict()[name].double()), name
+    _, fresh = core.Pruner(bt.to_bfa_heads(h), layout).prune(t[0])
+    assert torch.equal(bt.prune(t[0], h, layout).kept, torch.tensor(fresh.kept))
     h.load_state_dict(_seeded(20, 8, 3, None, (4,), (3,), "silu", dtype=torch.float32).state_dict())
-    assert bt.to_bfa_heads(h) is not second
+    assert bt._converted(h) is not second
+
+
+@pytest.mark.parametrize("with_cls", [False, True])
+def test_adam_steps_equal_bfa_fit(core, with_cls):
+    """torch.optim.Adam on bt.aux_loss walks the path of the C++ trainer (bfa.fit, Adam on
+    the same full batch): same losses, same weights after 5 steps, in double."""
+    h = _seeded(26, 8, 3, 5 if with_cls else None, (6, 4), (5,), "gelu")
+    t, y, yv = _task(27, 4)
+    t, y, yv = t.double(), y.double(), yv.double()
+    yv[0, 2] = 0.0
+    cls = torch.randn(4, 3, 5, dtype=torch.float64) if with_cls else None
+    c = bt.to_bfa_heads(h)
+    reports = core.fit(
+        c,
+        core.Dataset(core.ViewLayout(LAYOUT), t, y, yv, cls),
+        core.TrainOptions(epochs=5, batch_size=4, learning_rate=0.02, shuffle=False, lambda_inter=0.5),
+    )
+    opt = torch.optim.Adam(h.parameters(), lr=0.02)
+    losses = []
+    for _ in range(5):
+        opt.zero_grad()
+        loss = bt.aux_loss(h, t, y, yv, LAYOUT, cls, lambda_inter=0.5)
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    for r, mine in zip(reports, losses):
+        _close(mine, r.train_loss)
+    assert losses[-1] < losses[0]
+    fitted = c.to_tensors()
+    for name, p in h.state_dict().items():
+        _close(p, fitted[name])
 
 
 def test_prune_batch_and_out(core):
