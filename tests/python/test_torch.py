@@ -585,7 +585,11 @@ def test_prune_batch_and_out(core):
     again = bt.prune(t[0], h, LAYOUT, cls[0], out=out, options=core.SelectionOptions(beta=0.4))
     assert again.tokens.data_ptr() == out.data_ptr()
     assert torch.equal(out, r.tokens[0])
-    # a strided view of the tokens (every other row of a wider buffer's first 8 columns)
+    # tokens that require grad (an encoder's output) are pruned in place, not copied
+    enc = t[0].clone().requires_grad_(True)
+    assert core._bfa._array_info(enc.detach())["address"] == enc.data_ptr()
+    assert torch.equal(bt.prune(enc, h, LAYOUT, cls[0], beta=0.4).kept, r.kept[0])
+    # a strided view of the tokens (the first 8 columns of a wider buffer)
     wide = torch.zeros(N, 12)
     wide[:, :8] = t[0]
     strided = bt.prune(wide[:, :8], h, LAYOUT, cls[0], beta=0.4)
