@@ -387,7 +387,7 @@ def _logits(
 class AuxLoss(NamedTuple):
     """L_aux and its two parts, each a 0-dim tensor (means over the batch)."""
 
-    total: torch.Tensor  #: λ1·inter + λ2·intra
+    loss: torch.Tensor  #: L_aux = λ1·inter + λ2·intra (the fields of bfa.aux_loss's result)
     intra: torch.Tensor  #: L_intra, a sum over the observation's N tokens
     inter: torch.Tensor  #: L_inter, a mean over its V views
 
@@ -451,7 +451,7 @@ def aux_loss(
         layout: the views' grids (``bfa.ViewLayout`` or a sequence of (H_v, W_v)).
         cls: [V, D_c] or [B, V, D_c] summary rows, or None for per-view token means.
         lambda_inter: λ1 (>= 0). lambda_intra: λ2 (>= 0).
-        return_parts: return an :class:`AuxLoss` (total, intra, inter) instead of L_aux.
+        return_parts: return an :class:`AuxLoss` (loss, intra, inter) instead of L_aux.
 
     The sums are taken in float64 (as the C++ trainer accumulates them) and the result is
     returned in the heads' dtype (float32 for float16/bfloat16 heads).

@@ -164,9 +164,9 @@ def test_aux_loss_by_hand():
     got = bt.aux_loss(h, t, y, yv, LAYOUT, lambda_inter=0.3, lambda_intra=0.02, return_parts=True)
     assert got.intra.item() == pytest.approx(li, rel=1e-13)
     assert got.inter.item() == pytest.approx(le, rel=1e-13)
-    assert got.total.item() == pytest.approx(0.3 * le + 0.02 * li, rel=1e-13)
+    assert got.loss.item() == pytest.approx(0.3 * le + 0.02 * li, rel=1e-13)
     plain = bt.aux_loss(h, t, y, yv, LAYOUT, None, 0.3, 0.02)
-    assert plain.dim() == 0 and plain.item() == got.total.item()
+    assert plain.dim() == 0 and plain.item() == got.loss.item()
 
 
 def test_aux_loss_float32_heads_accumulate_in_double():
@@ -435,12 +435,12 @@ def test_aux_loss_equals_train_hpp(core, activation, intra_hidden, inter_hidden,
     y[..., 0] = 0.3  # a soft label
     yv = (torch.rand(*lead, 3, generator=g) > 0.5).double()
     parts = bt.aux_loss(h, tokens, y, yv, LAYOUT, cls, 0.25, 0.05, return_parts=True)
-    parts.total.backward()
+    parts.loss.backward()
     ref = core.aux_loss(
         bt.to_bfa_heads(h), tokens.detach(), y, yv, core.ViewLayout(LAYOUT),
         None if cls is None else cls.detach(), lambda_inter=0.25, lambda_intra=0.05,
     )
-    _close(parts.total.item(), ref.loss)
+    _close(parts.loss.item(), ref.loss)
     _close(parts.intra.item(), ref.intra)
     _close(parts.inter.item(), ref.inter)
     params = dict(h.named_parameters())
