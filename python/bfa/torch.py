@@ -344,6 +344,9 @@ def _logits(
     if d != info.token_dim:
         raise ValueError(f"tokens have D={d} but the intra head expects {info.token_dim}")
     dtype = _param_dtype(info)
+    device = info.intra.linears[0][1].weight.device
+    if tokens.device != device:
+        raise ValueError(f"tokens are on {tokens.device} but the heads are on {device}")
     x = tokens if tokens.dtype == dtype else tokens.to(dtype)
     sizes = None
     if layout is not None or cls is None:

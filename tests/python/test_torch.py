@@ -288,6 +288,7 @@ def test_construction_errors(make, error, match):
         (lambda h, t, y, yv: h(t, [(2, 3), (3, 3), (0, 4)]), ValueError, r"layout\[2\] H=0 must be >= 1"),
         (lambda h, t, y, yv: h(t, [(2, 3), (3, 3), 4]), TypeError, r"layout\[2\] must be a grid"),
         (lambda h, t, y, yv: h(t, LAYOUT, torch.zeros(3, 5, dtype=torch.float64)), ValueError, r"cls must be \[3, 4\]"),
+        (lambda h, t, y, yv: h(torch.empty(N, 4, dtype=torch.float64, device="meta"), LAYOUT), ValueError, "tokens are on meta but the heads are on cpu"),
         (lambda h, t, y, yv: bt.aux_loss(h, t, y[:5], yv, LAYOUT), ValueError, r"patch_labels must be \[19\] \(one per token\) but has shape \[5\]"),
         (lambda h, t, y, yv: bt.aux_loss(h, t, y, yv[None], LAYOUT), ValueError, r"view_labels must be \[3\]"),
         (lambda h, t, y, yv: bt.aux_loss(h, t, y + 2, yv, LAYOUT), ValueError, "patch_labels has entry 0 = 2.0 but labels must lie in"),
