@@ -756,18 +756,33 @@ def _core():
     return core
 
 
-# module -> (weights key, bfa.Heads, {pruner key: bfa.Pruner}); the key changes with the
-# weights (an optimizer step or load_state_dict bumps the tensors' version counters)
+# module -> [weights key, bfa.Heads, {pruner key: bfa.Pruner}, parameter dtype]; the key
+# changes with the weights (an optimizer step or load_state_dict bumps the tensors' version
+# counters)
 _CACHE: "weakref.WeakKeyDictionary[nn.Module, list]" = weakref.WeakKeyDictionary()
 # compiled bfa.Heads passed as they are: id -> (heads, {pruner key: bfa.Pruner}), a few
 _CORE_CACHE: dict = {}
 
 
-def _weights_key(heads: nn.Module) -> tuple:
-    return tuple(
-        (name, p.data_ptr(), p._version, p.dtype, tuple(p.shape))
-        for name, p in heads.state_dict(keep_vars=True).items()
-    )
+def _weights_key(heads: nn.Module) -> Optional[tuple]:
+    """Which modules and tensors make the heads, and the tensors' version counters (bumped
+    by every in-place write: optimizer steps, load_state_dict). None when the heads are
+    not of the form bfa reads (then _describe says why)."""
+    try:
+        seqs = (heads.intra, heads.inter)
+    except AttributeError:
+        return None
+    key: list = []
+    for seq in seqs:
+        modules = getattr(seq, "_modules", None)
+        if modules is None:
+            return None
+        for m in modules.values():
+            key.append(id(m))
+            for p in getattr(m, "_parameters", {}).values():
+                if p is not None:
+                    key.append((id(p), p.data_ptr(), p._version))
+    return tuple(key)
 
 
 def _export(heads: nn.Module, info: _HeadsInfo):
@@ -782,14 +797,14 @@ def _export(heads: nn.Module, info: _HeadsInfo):
 
 
 def _converted(heads: nn.Module) -> list:
-    """[weights key, bfa.Heads, {pruner key: bfa.Pruner}] of a module, from the cache
+    """[weights key, bfa.Heads, {pruner key: bfa.Pruner}, dtype] of a module, from the cache
     while its weights are unchanged."""
-    info = _describe(heads)
     key = _weights_key(heads)
-    hit = _CACHE.get(heads)
+    hit = _CACHE.get(heads) if key is not None else None
     if hit is not None and hit[0] == key:
         return hit
-    entry = [key, _export(heads, info), {}]
+    info = _describe(heads)
+    entry = [key, _export(heads, info), {}, _param_dtype(info)]
     _CACHE[heads] = entry
     return entry
 
@@ -885,8 +900,7 @@ def prune(
             entry = _CORE_CACHE[id(heads)] = [heads, {}]
         pruners = entry[1]
     else:
-        _, bfa_heads, pruners = _converted(heads)
-        dtype = _param_dtype(_describe(heads))
+        _, bfa_heads, pruners, dtype = _converted(heads)
     if precision is None:
         precision = "float64" if dtype == torch.float64 else "float32"
     batch = tokens.shape[0] if tokens.dim() == 3 else 0

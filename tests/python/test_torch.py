@@ -660,3 +660,12 @@ def test_from_bfa_heads_round_trip(core):
     assert bt.from_bfa_heads(ch, dtype=torch.float32).intra[0].weight.dtype == torch.float32
     with pytest.raises(TypeError, match="heads must be a bfa.Heads, got Heads"):
         bt.from_bfa_heads(m)
+
+
+def test_prune_with_compiled_heads(core):
+    ch = core.Heads.random(8, 3, None, [6], [4], "relu", seed=5)
+    t = torch.randn(N, 8)
+    _, sel = core.Pruner(ch, core.ViewLayout(LAYOUT), precision="float64").prune(t)
+    r = bt.prune(t, ch, LAYOUT)  # a bfa.Heads is float64: Pruner<double> by default
+    assert torch.equal(r.kept, torch.tensor(sel.kept))
+    assert torch.equal(bt.prune(t, ch, LAYOUT).kept, r.kept)
