@@ -669,3 +669,18 @@ def test_prune_with_compiled_heads(core):
     r = bt.prune(t, ch, LAYOUT)  # a bfa.Heads is float64: Pruner<double> by default
     assert torch.equal(r.kept, torch.tensor(sel.kept))
     assert torch.equal(bt.prune(t, ch, LAYOUT).kept, r.kept)
+
+
+@pytest.mark.parametrize("stored", ["F64", "F32", "BF16"])
+def test_load_heads_reads_the_cpp_writer(core, tmp_path, stored):
+    """A file from the C++ writer (bfa.Heads.save, as `bfa train` writes) loads as a module."""
+    ch = core.Heads.random(6, 2, 4, [5, 3], [7], "silu", seed=9)
+    path = tmp_path / "cpp.safetensors"
+    ch.save(str(path), stored)
+    m = bt.load_heads(path)
+    assert m.activation == "silu"
+    assert m.intra[0].weight.dtype == {"F64": torch.float64, "F32": torch.float32, "BF16": torch.bfloat16}[stored]
+    back = core.Heads.load(str(path)).to_tensors()
+    assert list(m.state_dict()) == list(back)
+    for name, value in m.state_dict().items():
+        assert torch.equal(value.double(), torch.from_numpy(back[name])), name
