@@ -525,7 +525,8 @@ def _write_safetensors(path: Any, tensors: Sequence[Tuple[str, torch.Tensor]], m
     text = json.dumps(header, separators=(",", ":")).encode("utf-8")
     text += b" " * (-len(text) % 8)
     tmp = None
-    directory = os.path.dirname(os.path.abspath(os.fspath(path)))
+    path = os.fsdecode(path)
+    directory = os.path.dirname(os.path.abspath(path))
     try:
         fd, tmp = tempfile.mkstemp(prefix=".bfa-", suffix=".tmp", dir=directory)
         with os.fdopen(fd, "wb") as f:
