@@ -605,7 +605,7 @@ def save_heads(heads: nn.Module, path: Any, *, dtype: Any = None) -> None:
 def _read_safetensors(path: Any) -> Tuple[dict, dict]:
     """Reads a safetensors file into {name: CPU tensor} and its metadata, checking the
     format rules of SPEC §9 that a reader needs (bounds, dtypes, shapes, tiling)."""
-    name = os.fspath(path)
+    name = os.fsdecode(path)
     with open(name, "rb") as f:
         raw = f.read()
 
@@ -708,7 +708,7 @@ def load_heads(path: Any, *, dtype: Optional[torch.dtype] = None) -> Heads:
     it breaks the format or is not a heads file."""
     dtype = _stored_dtype(dtype)
     tensors, metadata = _read_safetensors(path)
-    name = os.fspath(path)
+    name = os.fsdecode(path)
     try:
         activation = _parse_activation(metadata.get("activation", "gelu"))
     except ValueError as e:
