@@ -59,8 +59,7 @@ if(BFA_BUILD_TESTS AND BUILD_TESTING)
            WORKING_DIRECTORY ${PROJECT_BINARY_DIR})
   set(python_test_env
       "PYTHONPATH=${PROJECT_BINARY_DIR}/python"
-      "BFA_TEST_DATA_DIR=${PROJECT_SOURCE_DIR}/tests/data"
-      "BFA_TEST_TMP=${PROJECT_BINARY_DIR}/tests/python-tmp")
+      "BFA_TEST_DATA_DIR=${PROJECT_SOURCE_DIR}/tests/data")
   if(TARGET bfa_cli)
     list(APPEND python_test_env "BFA_CLI=$<TARGET_FILE:bfa_cli>")
   endif()

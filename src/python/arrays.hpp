@@ -28,14 +28,14 @@ std::size_t dtype_size(Dtype d) noexcept;
 /// A strided view of a caller's array, alive as long as this object (it holds the DLPack
 /// capsule or the buffer).
 struct ArrayView {
-  py::object owner;                      // the capsule, or the buffer's exporter
-  std::shared_ptr<Py_buffer> buffer;     // set for the buffer protocol (released at the end)
-  const char* name = "array";            // the argument's name, for messages
+  py::object owner;                   // the capsule, or the buffer's exporter
+  std::shared_ptr<Py_buffer> buffer;  // set for the buffer protocol (released at the end)
+  const char* name = "array";         // the argument's name, for messages
   void* data = nullptr;
   Dtype dtype = Dtype::other;
-  std::string dtype_text;                // as the producer wrote it, for messages
+  std::string dtype_text;  // as the producer wrote it, for messages
   std::vector<std::int64_t> shape;
-  std::vector<std::int64_t> strides;     // in elements
+  std::vector<std::int64_t> strides;  // in elements
   bool writable = true;
 
   std::int64_t ndim() const noexcept { return std::int64_t(shape.size()); }

@@ -5,8 +5,8 @@
 #include <pybind11/operators.h>
 #include <pybind11/stl.h>
 
-#include <deque>
 #include <cstdint>
+#include <deque>
 #include <memory>
 #include <mutex>
 #include <optional>
@@ -93,8 +93,10 @@ Dtype from_dlpack(DLDataType t) {
   if (t.lanes != 1) return Dtype::other;
   switch (t.code) {
     case kDLFloat:
-      return t.bits == 32 ? Dtype::f32 : t.bits == 64 ? Dtype::f64 : t.bits == 16 ? Dtype::f16
-                                                                                  : Dtype::other;
+      return t.bits == 32   ? Dtype::f32
+             : t.bits == 64 ? Dtype::f64
+             : t.bits == 16 ? Dtype::f16
+                            : Dtype::other;
     case kDLBfloat:
       return t.bits == 16 ? Dtype::bf16 : Dtype::other;
     case kDLInt:
@@ -226,8 +228,7 @@ bool view_buffer(const py::handle& obj, ArrayView& a, bool writable, std::string
     py::error_already_set e;
     failure = e.what();
     buf.reset(new Py_buffer{}, [](Py_buffer* b) { delete b; });  // nothing to release
-    if (writable)
-      value_error(std::string(a.name) + " must be a writable array (" + failure + ")");
+    if (writable) value_error(std::string(a.name) + " must be a writable array (" + failure + ")");
     return false;
   }
   a.buffer = buf;
@@ -311,7 +312,8 @@ Matrix as_matrix(const ArrayView& a, bool allow_batch, bool allow_1d) {
   const std::size_t r = a.ndim() == 3 ? 1 : 0;
   const std::int64_t rows = a.shape[r], cols = a.shape[r + 1];
   if (cols > 1 && a.strides[r + 1] != 1)
-    value_error(std::string(a.name) + " must have a contiguous last axis (stride 1) but has strides " +
+    value_error(std::string(a.name) +
+                " must have a contiguous last axis (stride 1) but has strides " +
                 shape_string(a.strides) + " (elements) for shape " + a.shape_text() +
                 "; pass a view whose rows are contiguous, or a copy");
   std::int64_t stride = rows <= 1 ? std::max<std::int64_t>(cols, a.strides[r]) : a.strides[r];
@@ -326,8 +328,8 @@ Matrix as_matrix(const ArrayView& a, bool allow_batch, bool allow_1d) {
     const std::int64_t b = a.shape[0];
     if (b > 1 && rows > 0 && a.strides[0] != rows * stride)
       value_error(std::string(a.name) + " of shape " + a.shape_text() + " has a batch stride of " +
-                  std::to_string(a.strides[0]) + " elements but must have rows x row stride = " +
-                  std::to_string(rows * stride) +
+                  std::to_string(a.strides[0]) +
+                  " elements but must have rows x row stride = " + std::to_string(rows * stride) +
                   " (the observations must follow each other with one row stride)");
     m.batch = b;
     m.rows = b * rows;
@@ -402,7 +404,8 @@ std::vector<Out> copy_all(const ArrayView& a) {
   for (std::int64_t i = 0; i < n; ++i) {
     std::int64_t off = 0;
     for (std::size_t k = 0; k < idx.size(); ++k) off += idx[k] * a.strides[k];
-    out[std::size_t(i)] = element_as<Out>(a, static_cast<const char*>(a.data) + off * std::int64_t(es));
+    out[std::size_t(i)] =
+        element_as<Out>(a, static_cast<const char*>(a.data) + off * std::int64_t(es));
     for (std::size_t k = idx.size(); k-- > 0;) {
       if (++idx[k] < a.shape[k]) break;
       idx[k] = 0;
@@ -423,6 +426,9 @@ ArrayView view_or_asarray(const py::handle& obj, const char* name) {
                type_name(obj) + " (" + e.what() + ")");
   }
   ArrayView a = view_array(arr, name);
+  if (a.dtype == Dtype::other)
+    type_error(std::string(name) + " must be an array or a sequence of numbers, got " +
+               type_name(obj) + " (" + a.dtype_text + ")");
   a.owner = arr;
   return a;
 }
@@ -641,7 +647,8 @@ py::dict heads_to_tensors(const Heads<double>& h) {
 Heads<double> heads_from_tensors(const py::dict& tensors, const std::string& activation) {
   io::SafetensorsWriter w;
   for (const auto& [key, value] : tensors) {
-    if (!py::isinstance<py::str>(key)) type_error("tensor names must be str, got " + type_name(key));
+    if (!py::isinstance<py::str>(key))
+      type_error("tensor names must be str, got " + type_name(key));
     const std::string name = key.cast<std::string>();
     if (name.rfind("intra.", 0) != 0 && name.rfind("inter.", 0) != 0) continue;
     const std::string label = "tensors['" + name + "']";
@@ -672,12 +679,12 @@ py::tuple heads_score(const PyHeads& self, const ViewLayout& layout, const py::h
   }
   const Heads<double>& h = self.h;
   if (t.rows != layout.num_tokens())
-    value_error("tokens have " + std::to_string(t.rows) + " rows but the layout has N=" +
-                std::to_string(layout.num_tokens()));
+    value_error("tokens have " + std::to_string(t.rows) +
+                " rows but the layout has N=" + std::to_string(layout.num_tokens()));
   h.validate_for(layout, t.cols, cv ? c.cols : 0);
   if (cv && c.rows != layout.num_views())
-    value_error("cls has " + std::to_string(c.rows) + " rows but the layout has V=" +
-                std::to_string(layout.num_views()));
+    value_error("cls has " + std::to_string(c.rows) +
+                " rows but the layout has V=" + std::to_string(layout.num_views()));
   auto ws = h.make_workspace(layout);
   {
     py::gil_scoped_release release;
@@ -784,7 +791,8 @@ class PyPruner {
     if (o.dtype != in.t.dtype)
       type_error("out has dtype " + ov.dtype_text + " but tokens have " + dtype_name(in.t.dtype));
     if (o.rows != B * K || o.cols != D)
-      value_error("out must have shape " + std::string(batch ? "[B, K, D] = [" + std::to_string(B) + ", " : "[K, D] = [") +
+      value_error("out must have shape " +
+                  std::string(batch ? "[B, K, D] = [" + std::to_string(B) + ", " : "[K, D] = [") +
                   std::to_string(K) + ", " + std::to_string(D) + "], got " + ov.shape_text());
     // Side arrays: (input, output) pairs or bare inputs (an output is made for them).
     std::vector<SidePair> pairs;
@@ -795,7 +803,8 @@ class PyPruner {
       const std::string label = "side[" + std::to_string(i) + "]";
       SidePair sp;
       py::object src = py::reinterpret_borrow<py::object>(item), dst;
-      if ((py::isinstance<py::tuple>(item) || py::isinstance<py::list>(item)) && py::len(item) == 2) {
+      if ((py::isinstance<py::tuple>(item) || py::isinstance<py::list>(item)) &&
+          py::len(item) == 2) {
         src = py::reinterpret_borrow<py::object>(item[py::int_(0)]);
         dst = py::reinterpret_borrow<py::object>(item[py::int_(1)]);
       }
@@ -841,8 +850,8 @@ class PyPruner {
                 p->prune_batch(B, in.tokens<T>(), om, SideArrays(sides), in.cls<T>());
                 for (Index b = 0; b < B; ++b) sels.push_back(PySelection::from(p->selection(b)));
               } else {
-                sel_one = PySelection::from(p->prune(in.tokens<T>(), om, SideArrays(sides),
-                                                     in.cls<T>()));
+                sel_one =
+                    PySelection::from(p->prune(in.tokens<T>(), om, SideArrays(sides), in.cls<T>()));
               }
               return 0;
             });
@@ -884,16 +893,17 @@ class PyPruner {
     in.t = as_matrix(in.tv, true);
     const Index N = input_size(), D = token_dim(), V = layout().num_views();
     if (!batch && in.t.batch > 1)
-      value_error("prune and select take one observation, tokens [N, D] (or [1, N, D]), got shape " +
-                  in.tv.shape_text() + "; use prune_batch for a batch");
+      value_error(
+          "prune and select take one observation, tokens [N, D] (or [1, N, D]), got shape " +
+          in.tv.shape_text() + "; use prune_batch for a batch");
     if (batch && in.tv.ndim() != 3)
       value_error("prune_batch takes tokens [B, N, D], got shape " + in.tv.shape_text());
     if (batch && in.t.batch > max_batch())
       value_error("tokens hold a batch of B=" + std::to_string(in.t.batch) +
                   " but the pruner was made for max_batch=" + std::to_string(max_batch()));
     if (in.tv.ndim() == 3 && in.tv.shape[1] != N)
-      value_error("tokens must have shape [B, N=" + std::to_string(N) + ", D=" +
-                  std::to_string(D) + "], got " + in.tv.shape_text());
+      value_error("tokens must have shape [B, N=" + std::to_string(N) + ", D=" + std::to_string(D) +
+                  "], got " + in.tv.shape_text());
     if (in.tv.ndim() == 2 && in.t.rows != N)
       value_error("tokens must have shape [N=" + std::to_string(N) + ", D=" + std::to_string(D) +
                   "], got " + in.tv.shape_text());
@@ -909,10 +919,11 @@ class PyPruner {
                    dtype_name(in.t.dtype) + " (they must match)");
       const Index B = batch ? std::max<Index>(in.t.batch, 1) : 1;
       if (in.c.rows != B * V || in.c.cols != summary_dim())
-        value_error("cls must have shape " +
-                    std::string(batch ? "[B, V, D_c] = [" + std::to_string(B) + ", " : "[V, D_c] = [") +
-                    std::to_string(V) + ", " + std::to_string(summary_dim()) + "], got " +
-                    in.cv.shape_text());
+        value_error(
+            "cls must have shape " +
+            std::string(batch ? "[B, V, D_c] = [" + std::to_string(B) + ", " : "[V, D_c] = [") +
+            std::to_string(V) + ", " + std::to_string(summary_dim()) + "], got " +
+            in.cv.shape_text());
     }
     return in;
   }
@@ -930,10 +941,10 @@ class PyPruner {
   // Rows are copied as bytes: an element type of the same size stands for any dtype.
   template <class T>
   static SideArray side_of(const SidePair& sp) {
-    return SideArray(TokenMap<T>(static_cast<const T*>(sp.min.data), sp.min.rows, sp.min.cols,
-                                 sp.min.stride),
-                     MutableTokenMap<T>(static_cast<T*>(sp.mout.data), sp.mout.rows,
-                                        sp.mout.cols, sp.mout.stride));
+    return SideArray(
+        TokenMap<T>(static_cast<const T*>(sp.min.data), sp.min.rows, sp.min.cols, sp.min.stride),
+        MutableTokenMap<T>(static_cast<T*>(sp.mout.data), sp.mout.rows, sp.mout.cols,
+                           sp.mout.stride));
   }
 
   std::variant<std::unique_ptr<Pruner<float>>, std::unique_ptr<Pruner<double>>> p_;
@@ -977,9 +988,10 @@ Batched batched(const py::handle& obj, const char* name, int base_ndim, bool bat
   return b;
 }
 
-PyAuxLoss py_aux_loss(const PyHeads& heads, const py::handle& tokens, const py::handle& patch_labels,
-                      const py::handle& view_labels, const ViewLayout& layout,
-                      const py::handle& cls, double lambda_inter, double lambda_intra) {
+PyAuxLoss py_aux_loss(const PyHeads& heads, const py::handle& tokens,
+                      const py::handle& patch_labels, const py::handle& view_labels,
+                      const ViewLayout& layout, const py::handle& cls, double lambda_inter,
+                      double lambda_intra) {
   py::object t = py::reinterpret_borrow<py::object>(tokens);
   const ArrayView probe = view_or_asarray(t, "tokens");
   if (probe.ndim() != 2 && probe.ndim() != 3)
@@ -996,8 +1008,8 @@ PyAuxLoss py_aux_loss(const PyHeads& heads, const py::handle& tokens, const py::
       value_error("patch_labels and view_labels must have the batch size B=" + std::to_string(B) +
                   " of the tokens");
   if (cl && cl->batch != B)
-    value_error("cls has batch " + std::to_string(cl->batch) + " but tokens have B=" +
-                std::to_string(B));
+    value_error("cls has batch " + std::to_string(cl->batch) +
+                " but tokens have B=" + std::to_string(B));
   if (B < 1) value_error("tokens hold an empty batch (B=0)");
   const AuxLossWeights w{lambda_inter, lambda_intra};
   const Index N = tk.rows, D = tk.cols;
@@ -1295,15 +1307,17 @@ side               the pruned side arrays (Pruner.prune), in the order given
                                return vector_view(self, self.cast<PySelection&>().kept_per_view);
                              })
       .def_property_readonly(
-          "intra", [](py::object self) { return vector_view(self, self.cast<PySelection&>().intra); })
-      .def_property_readonly("refined",
-                             [](py::object self) {
-                               return vector_view(self, self.cast<PySelection&>().refined);
-                             })
+          "intra",
+          [](py::object self) { return vector_view(self, self.cast<PySelection&>().intra); })
       .def_property_readonly(
-          "inter", [](py::object self) { return vector_view(self, self.cast<PySelection&>().inter); })
+          "refined",
+          [](py::object self) { return vector_view(self, self.cast<PySelection&>().refined); })
+      .def_property_readonly(
+          "inter",
+          [](py::object self) { return vector_view(self, self.cast<PySelection&>().inter); })
       .def_readonly("replaced_nonfinite", &PySelection::replaced_nonfinite)
-      .def_property_readonly("side", [](const PySelection& s) { return s.side ? s.side : py::list(); })
+      .def_property_readonly("side",
+                             [](const PySelection& s) { return s.side ? s.side : py::list(); })
       .def("__len__", [](const PySelection& s) { return s.kept.size(); })
       .def("__repr__", [](const PySelection& s) {
         std::string r = "Selection(K=" + std::to_string(s.kept.size()) + ", kept_per_view=[";
@@ -1377,33 +1391,35 @@ inter.{k}.weight, inter.{k}.bias, k the nn.Sequential indices 0, 2, 4, ...).
       .def_static(
           "from_tensors",
           [](const py::dict& t, const std::string& a) { return PyHeads{heads_from_tensors(t, a)}; },
-          py::arg("tensors"),
-                  py::arg("activation") = "gelu",
-                  "Heads from a mapping name -> array (a state_dict: torch tensors, numpy "
-                  "arrays). Names outside intra.*/inter.* are ignored; everything else is "
-                  "checked as Heads.load checks a file.")
+          py::arg("tensors"), py::arg("activation") = "gelu",
+          "Heads from a mapping name -> array (a state_dict: torch tensors, numpy "
+          "arrays). Names outside intra.*/inter.* are ignored; everything else is "
+          "checked as Heads.load checks a file.")
       .def(
           "to_tensors", [](const PyHeads& h) { return heads_to_tensors(h.h); },
           "The weights as a dict name -> float64 numpy array (state_dict names).")
       .def("score", &heads_score, py::arg("layout"), py::arg("tokens"), py::arg("cls") = py::none(),
            "S_intra [N] and S_inter [V] (float64) of one observation, tokens [N, D] (any float "
            "dtype, any row stride); cls [V, D_c] or None for the per-view token means.")
-      .def_property_readonly("token_dim", [](const PyHeads& h) { return h.h.token_dim(); }, "D")
-      .def_property_readonly("num_views", [](const PyHeads& h) { return h.h.num_views(); }, "V")
-      .def_property_readonly("summary_dim", [](const PyHeads& h) { return h.h.summary_dim(); },
-                             "D_c")
+      .def_property_readonly(
+          "token_dim", [](const PyHeads& h) { return h.h.token_dim(); }, "D")
+      .def_property_readonly(
+          "num_views", [](const PyHeads& h) { return h.h.num_views(); }, "V")
+      .def_property_readonly(
+          "summary_dim", [](const PyHeads& h) { return h.h.summary_dim(); }, "D_c")
       .def_property_readonly(
           "activation",
           [](const PyHeads& h) { return std::string(to_string(h.h.intra.activation())); })
-      .def_property_readonly("intra_widths", [](const PyHeads& h) { return widths(h.h.intra); },
-                             "[D, hidden..., 1]")
-      .def_property_readonly("inter_widths", [](const PyHeads& h) { return widths(h.h.inter); },
-                             "[V*D_c, hidden..., V]")
+      .def_property_readonly(
+          "intra_widths", [](const PyHeads& h) { return widths(h.h.intra); }, "[D, hidden..., 1]")
+      .def_property_readonly(
+          "inter_widths", [](const PyHeads& h) { return widths(h.h.inter); },
+          "[V*D_c, hidden..., V]")
       .def("__repr__", [](const PyHeads& h) {
         std::ostringstream s;
         s << "Heads(token_dim=" << h.h.token_dim() << ", views=" << h.h.num_views()
-          << ", summary_dim=" << h.h.summary_dim()
-          << ", activation='" << to_string(h.h.intra.activation()) << "')";
+          << ", summary_dim=" << h.h.summary_dim() << ", activation='"
+          << to_string(h.h.intra.activation()) << "')";
         return s.str();
       });
 
@@ -1450,7 +1466,8 @@ side    arrays of N rows gathered with the tokens (e.g. position embeddings): ea
           "identical to B calls of prune.")
       .def("select", &PyPruner::select, py::arg("tokens"), py::arg("cls") = py::none(),
            "Scores and selects one observation without writing tokens; returns a Selection.")
-      .def_property_readonly("output_size", &PyPruner::output_size, "K, the rows every prune writes")
+      .def_property_readonly("output_size", &PyPruner::output_size,
+                             "K, the rows every prune writes")
       .def_property_readonly("input_size", &PyPruner::input_size, "N")
       .def_property_readonly("token_dim", &PyPruner::token_dim, "D")
       .def_property_readonly("summary_dim", &PyPruner::summary_dim, "D_c")
@@ -1492,9 +1509,8 @@ d_cls               d_summaries when cls was given, else None
       .def_readonly("d_tokens_intra", &PyAuxLoss::d_tokens_intra)
       .def_readonly("d_summaries", &PyAuxLoss::d_summaries)
       .def_readonly("d_cls", &PyAuxLoss::d_cls)
-      .def("__iter__", [](const PyAuxLoss& r) {
-        return py::iter(py::make_tuple(r.loss, r.intra, r.inter));
-      })
+      .def("__iter__",
+           [](const PyAuxLoss& r) { return py::iter(py::make_tuple(r.loss, r.intra, r.inter)); })
       .def("__repr__", [](const PyAuxLoss& r) {
         std::ostringstream s;
         s.precision(17);
@@ -1600,7 +1616,8 @@ propagates; the heads keep the epochs done). Returns the list of EpochReport.
       py::arg("lambda_intra") = 0.1, "Held-out metrics of the heads (EvalMetrics).");
 
   // ---- tokens and scores files
-  py::class_<PyTokenFile>(m, "TokenFile", "A tokens file: layout, tokens [N, D], cls [V, D_c] or None.")
+  py::class_<PyTokenFile>(m, "TokenFile",
+                          "A tokens file: layout, tokens [N, D], cls [V, D_c] or None.")
       .def_readonly("layout", &PyTokenFile::layout)
       .def_readonly("tokens", &PyTokenFile::tokens)
       .def_readonly("cls", &PyTokenFile::cls);
@@ -1612,8 +1629,9 @@ propagates; the heads keep the epochs done). Returns the list of EpochReport.
           py::gil_scoped_release release;
           f = io::load_tokens<double>(path);
         }
-        return PyTokenFile{f.layout, to_numpy(f.tokens),
-                           f.cls.rows() == 0 ? py::object(py::none()) : py::object(to_numpy(f.cls))};
+        return PyTokenFile{
+            f.layout, to_numpy(f.tokens),
+            f.cls.rows() == 0 ? py::object(py::none()) : py::object(to_numpy(f.cls))};
       },
       py::arg("path"),
       "Reads tokens.{v} [H_v, W_v, D] and the optional cls [V, D_c] (float64 arrays).");
@@ -1625,7 +1643,8 @@ propagates; the heads keep the epochs done). Returns the list of EpochReport.
         if (t.shape.size() != 2 || t.shape[0] != layout.num_tokens())
           value_error("tokens must be [N=" + std::to_string(layout.num_tokens()) +
                       ", D], got shape " + shape_string(t.shape));
-        const RowMatrixXd tm = Eigen::Map<const RowMatrixXd>(t.values.data(), t.shape[0], t.shape[1]);
+        const RowMatrixXd tm =
+            Eigen::Map<const RowMatrixXd>(t.values.data(), t.shape[0], t.shape[1]);
         std::optional<RowMatrixXd> cm;
         if (!cls.is_none()) {
           const Doubles c = to_doubles(cls, "cls");
