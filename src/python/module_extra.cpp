@@ -30,8 +30,12 @@ std::string shape_string(const std::vector<std::int64_t>& s) {
 }
 
 Grid to_grid(const py::handle& obj, const char* name) {
-  if (py::isinstance<py::str>(obj) || !py::isinstance<py::sequence>(obj) || py::len(obj) != 2)
-    throw py::type_error(std::string(name) + " must be (rows, cols), got " +
+  const auto is_int = [](const py::handle& x) {
+    return py::isinstance<py::int_>(x) || py::hasattr(x, "__index__");
+  };
+  if (py::isinstance<py::str>(obj) || !py::isinstance<py::sequence>(obj) || py::len(obj) != 2 ||
+      !is_int(obj[py::int_(0)]) || !is_int(obj[py::int_(1)]))
+    throw py::type_error(std::string(name) + " must be (rows, cols) integers, got " +
                          py::repr(obj).cast<std::string>());
   return Grid{obj[py::int_(0)].cast<Index>(), obj[py::int_(1)].cast<Index>()};
 }
@@ -49,6 +53,10 @@ PatchSize to_patch(const py::handle& obj) {
   if (!py::isinstance<py::sequence>(obj) || py::len(obj) != 2)
     throw py::type_error("patch must be a PatchSize, an int or (width, height), got " +
                          py::repr(obj).cast<std::string>());
+  for (int i = 0; i < 2; ++i)
+    if (!py::isinstance<py::int_>(obj[py::int_(i)]))
+      throw py::type_error("patch must be (width, height) integers, got " +
+                           py::repr(obj).cast<std::string>());
   return PatchSize{obj[py::int_(0)].cast<Index>(), obj[py::int_(1)].cast<Index>()};
 }
 

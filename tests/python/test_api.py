@@ -186,6 +186,12 @@ def test_annotation_functions():
         bfa.patch_labels_from_mask(np.zeros((5, 5), np.float32).astype(np.uint8), (3, 3), 14)
     with pytest.raises(TypeError):
         bfa.patch_labels_from_mask(np.zeros((42, 42), np.float32), (3, 3), 14)
+    with pytest.raises(TypeError, match="grid"):
+        bfa.patch_labels_from_boxes([(0, 0, 1, 1)], (2.5, 3), 14)
+    with pytest.raises(TypeError, match="patch"):
+        bfa.patch_labels_from_boxes([(0, 0, 1, 1)], (2, 3), (14, "a"))
+    with pytest.raises(ValueError, match="box 1"):
+        bfa.patch_labels_from_boxes([(0, 0, 1, 1), (0, 1)], (2, 3), 14)
 
 
 def test_annotate_an_episode():
