@@ -242,3 +242,23 @@ def test_bad_configuration_raises_value_error(setup):
     _raises(TypeError, lambda: sel.select(object(), np.zeros(3)), "intra")
     _raises(ValueError, lambda: bfa.Heads.random(8, 3, activation="tanh"), "tanh")
     _raises(ValueError, lambda: heads.score(layout, np.zeros((N, 4))), "D=4")
+
+
+def test_every_dtype_and_stride_agrees_with_the_spec_reference(setup):
+    torch = pytest.importorskip("torch")
+    import spec_reference as ref
+
+    layout, heads, tokens = setup
+    wide = torch.randn(N, 3 * D, generator=torch.Generator().manual_seed(5))
+    inputs = [tokens, tokens.astype(np.float16), tokens.astype(np.float64),
+              wide[:, D:2 * D], wide.to(torch.bfloat16)[:, :D]]
+    for precision in ["float32", "float64"]:
+        pruner = bfa.Pruner(heads, layout, precision=precision)
+        for x in inputs:
+            pruned, sel = pruner.prune(x)
+            kept, per_view, _, _ = ref.select(sel.intra, sel.inter, GRIDS)
+            np.testing.assert_array_equal(sel.kept, kept)
+            assert list(sel.kept_per_view) == per_view
+            xs = x.float().numpy() if isinstance(x, torch.Tensor) else x
+            ps = pruned.float().numpy() if isinstance(pruned, torch.Tensor) else pruned
+            np.testing.assert_array_equal(ps, xs[kept])
