@@ -92,13 +92,26 @@ Index cell_end(Index i, Index in, Index out) {
 
 struct Counts {
   double relevant = 0, relevant_kept = 0, kept = 0, kept_important = 0, outputs = 0;
+  double focused = 0, focused_kept = 0;  // relevant tokens of cameras that matter
 };
 
+// Relevant tokens of the views that matter in this frame: Σ_g patch[g]·view[v(g)].
+void count_relevant(const ViewLayout& layout, const Frame& fr, Counts& c) {
+  for (Index g = 0; g < layout.num_tokens(); ++g) {
+    const double y = fr.patch_labels[std::size_t(g)];
+    c.relevant += y;
+    c.focused += y * fr.view_labels[std::size_t(layout.view_of(g))];
+  }
+}
+
 void score_indices(const ViewLayout& layout, const Frame& fr, const StrategyResult& r, Counts& c) {
-  for (float y : fr.patch_labels) c.relevant += y;
+  count_relevant(layout, fr, c);
   for (Index g : r.kept) {
-    c.relevant_kept += fr.patch_labels[std::size_t(g)];
-    c.kept_important += fr.view_labels[std::size_t(layout.view_of(g))];
+    const double y = fr.patch_labels[std::size_t(g)];
+    const double w = fr.view_labels[std::size_t(layout.view_of(g))];
+    c.relevant_kept += y;
+    c.focused_kept += y * w;
+    c.kept_important += w;
   }
   c.kept += double(r.kept.size());
   c.outputs += double(r.kept.size());
@@ -107,7 +120,7 @@ void score_indices(const ViewLayout& layout, const Frame& fr, const StrategyResu
 // For pooled rows a relevant token counts in proportion to the share of its cell it
 // fills: full credit only at full resolution (docs/strategies.md).
 void score_pooled(const ViewLayout& layout, const Frame& fr, const StrategyResult& r, Counts& c) {
-  for (float y : fr.patch_labels) c.relevant += y;
+  count_relevant(layout, fr, c);
   for (Index v = 0; v < layout.num_views(); ++v) {
     const Grid in = layout.grid(v), out = r.pooled_grids[std::size_t(v)];
     for (Index i = 0; i < out.rows; ++i)
@@ -120,6 +133,7 @@ void score_pooled(const ViewLayout& layout, const Frame& fr, const StrategyResul
             size += 1;
           }
         c.relevant_kept += rel / size;
+        c.focused_kept += rel / size * fr.view_labels[std::size_t(v)];
         c.kept_important += fr.view_labels[std::size_t(v)];
         c.kept += 1;
       }
@@ -197,6 +211,38 @@ QualityReport run_quality(const QualityOptions& o,
       frames.push_back(&f);
     }
   rep.heads_p50_us = percentile(head_times, 0.5);
+
+  // 4b. The Inter-IP camera by camera: accuracy against the view labels, and each wrist's
+  // S_inter while its arm interacts against while only another arm does.
+  rep.view_accuracy.assign(std::size_t(V), 0.0);
+  for (std::size_t i = 0; i < frames.size(); ++i)
+    for (Index v = 0; v < V; ++v)
+      rep.view_accuracy[std::size_t(v)] += (scores[i].inter[std::size_t(v)] >= 0.5f) ==
+                                           (frames[i]->view_labels[std::size_t(v)] >= 0.5f);
+  for (double& x : rep.view_accuracy) x /= double(frames.size());
+  const Index arms = rep.heldout.front().num_arms();
+  for (Index a = 0; a < arms; ++a) {
+    const std::size_t cam = std::size_t(rep.heldout.front().roles.wrist[std::size_t(a)]);
+    WristSeparation w;
+    for (std::size_t i = 0; i < frames.size(); ++i) {
+      const std::vector<Phase>& ph = frames[i]->phases;
+      bool others = arms == 1;  // one arm: its idle frames are the comparison
+      for (Index b = 0; b < arms; ++b)
+        if (b != a) others = others || interacts(ph[std::size_t(b)]);
+      const double s = scores[i].inter[cam];
+      if (interacts(ph[std::size_t(a)])) {
+        w.own += s;
+        ++w.own_frames;
+      } else if (others) {
+        w.other_only += s;
+        ++w.other_only_frames;
+      }
+    }
+    if (w.own_frames > 0) w.own /= double(w.own_frames);
+    if (w.other_only_frames > 0) w.other_only /= double(w.other_only_frames);
+    if (w.own_frames > 0 && w.other_only_frames > 0) w.gap = w.own - w.other_only;
+    rep.wrists.push_back(w);
+  }
   say("prune: scored " + std::to_string(frames.size()) + " held-out frames, K=" +
       std::to_string(rep.budget) + " of N=" + std::to_string(layout.num_tokens()));
 
@@ -238,6 +284,7 @@ QualityReport run_quality(const QualityOptions& o,
     row.label = paper_label(name);
     row.recall = c.relevant > 0 ? c.relevant_kept / c.relevant : 1.0;
     row.camera_share = c.kept > 0 ? c.kept_important / c.kept : 0.0;
+    row.focused_recall = c.focused > 0 ? c.focused_kept / c.focused : 1.0;
     row.mean_k = c.outputs / double(frames.size());
     row.adaptive = s->adaptive_size();
     row.pooled = s->output_kind() == OutputKind::pooled_rows;
@@ -252,19 +299,42 @@ QualityReport run_quality(const QualityOptions& o,
 std::string quality_markdown(const QualityReport& r) {
   std::ostringstream s;
   s.setf(std::ios::fixed);
-  s << "| strategy | name | task-relevant recall | kept from cameras that matter | K | time per "
-       "call (us, p50) |\n"
-    << "|---|---|---:|---:|---:|---:|\n";
+  s << "| strategy | name | task-relevant recall | kept from cameras that matter | relevant "
+       "recall in cameras that matter | K | time per call (us, p50) |\n"
+    << "|---|---|---:|---:|---:|---:|---:|\n";
   for (const QualityRow& row : r.rows) {
     s.precision(3);
     s << "| " << row.label << " | `" << row.strategy << "` | " << row.recall << " | "
-      << row.camera_share << " | ";
+      << row.camera_share << " | " << row.focused_recall << " | ";
     s.precision(row.adaptive ? 1 : 0);
     s << row.mean_k << (row.adaptive ? " (adaptive)" : "") << (row.pooled ? " pooled" : "")
       << " | ";
     s.precision(1);
     s << row.p50_us << " |\n";
   }
+  return s.str();
+}
+
+std::string heads_markdown(const QualityReport& r) {
+  std::ostringstream s;
+  s.setf(std::ios::fixed);
+  s.precision(3);
+  s << "| camera | view accuracy | mean S_inter, its arm interacting | mean S_inter, only the "
+       "other arm interacting | gap |\n"
+    << "|---|---:|---:|---:|---:|\n";
+  for (std::size_t v = 0; v < r.view_accuracy.size(); ++v) {
+    s << "| " << v << " | " << r.view_accuracy[v] << " | ";
+    if (v == 0 || v > r.wrists.size()) {
+      s << "- | - | - |\n";
+      continue;
+    }
+    const WristSeparation& w = r.wrists[v - 1];
+    s << w.own << " (" << w.own_frames << " frames) | " << w.other_only << " ("
+      << w.other_only_frames << " frames) | " << w.gap << " |\n";
+  }
+  s << "\nIntra-IP on the held-out frames: top-k recall " << r.heads_heldout.topk_recall
+    << ", token recall " << r.heads_heldout.token_recall << ", precision "
+    << r.heads_heldout.token_precision << " (threshold 0.5).\n";
   return s.str();
 }
 
@@ -282,7 +352,15 @@ std::string quality_json(const QualityReport& r) {
                         {"token_precision", r.heads_heldout.token_precision},
                         {"topk_recall", r.heads_heldout.topk_recall},
                         {"view_accuracy", r.heads_heldout.view_accuracy},
-                        {"aux_loss", r.heads_heldout.aux_loss}};
+                        {"aux_loss", r.heads_heldout.aux_loss},
+                        {"view_accuracy_per_camera", r.view_accuracy}};
+  j["wrists"] = nlohmann::json::array();
+  for (const WristSeparation& w : r.wrists)
+    j["wrists"].push_back({{"own", w.own},
+                           {"other_only", w.other_only},
+                           {"gap", w.gap},
+                           {"own_frames", w.own_frames},
+                           {"other_only_frames", w.other_only_frames}});
   j["heads_select_p50_us"] = r.heads_p50_us;
   j["epochs"] = nlohmann::json::array();
   for (const EpochReport& e : r.epochs)
@@ -293,6 +371,7 @@ std::string quality_json(const QualityReport& r) {
                          {"label", row.label},
                          {"recall", row.recall},
                          {"camera_share", row.camera_share},
+                         {"focused_recall", row.focused_recall},
                          {"K", row.mean_k},
                          {"adaptive", row.adaptive},
                          {"pooled", row.pooled},

@@ -314,16 +314,23 @@ Episode make_episode(const SceneOptions& options, std::uint64_t seed) {
     fr.boxes.resize(std::size_t(V));
     for (Index v = 0; v < V; ++v) {
       ViewBoxes& vb = fr.boxes[std::size_t(v)];
-      Camera cam = head;
+      Camera cam = head, held = head;
       if (v > 0) {
         const ArmState& s = states[std::size_t(v - 1)];
-        const double fov =
-            options.wrist_fov_near + (options.wrist_fov_far - options.wrist_fov_near) * s.height;
-        cam.width = wrist_w;
-        cam.height = wrist_h;
-        cam.sx = cam.sy = wrist_w / fov;
-        cam.x0 = s.gripper.x - fov / 2;
-        cam.y0 = s.gripper.y - 0.75 * fov * wrist_h / wrist_w;
+        // The camera over the table (at the arm's height) and the same camera's view of
+        // the plane of the fingers (as at grasp height, whatever the arm's height).
+        auto wrist_camera = [&](double fov) {
+          Camera c;
+          c.width = wrist_w;
+          c.height = wrist_h;
+          c.sx = c.sy = wrist_w / fov;
+          c.x0 = s.gripper.x - fov / 2;
+          c.y0 = s.gripper.y - 0.75 * fov * wrist_h / wrist_w;
+          return c;
+        };
+        cam = wrist_camera(options.wrist_fov_near +
+                           (options.wrist_fov_far - options.wrist_fov_near) * s.height);
+        held = wrist_camera(options.wrist_fov_near);
       }
       for (Index a = 0; a < A; ++a) {
         const ArmState& s = states[std::size_t(a)];
@@ -331,7 +338,13 @@ Episode make_episode(const SceneOptions& options, std::uint64_t seed) {
           vb.grippers.push_back(project(cam, s.gripper, options.gripper_size));
         else
           vb.grippers.push_back(v == 1 + a ? fingers : Box{});
-        vb.targets.push_back(project(cam, s.target, obj));
+        // An object in the gripper is at the fingers' distance from the wrist camera, not
+        // on the table below it: its own wrist camera sees it as at the grasp, whatever the
+        // arm's height (the window of table width wrist_fov_near around the gripper).
+        if (v == 1 + a && s.phase == Phase::moving_with_object)
+          vb.targets.push_back(project(held, s.target, obj));
+        else
+          vb.targets.push_back(project(cam, s.target, obj));
       }
       for (const Vec2& d : distractors) vb.distractors.push_back(project(cam, d, obj));
     }

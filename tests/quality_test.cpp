@@ -15,10 +15,18 @@ const QualityRow& row(const QualityReport& r, const std::string& name) {
   throw std::runtime_error("no row " + name);
 }
 
+// The demo's embedded default, run once for the tests that read it.
+const QualityReport& demo_report() {
+  static const QualityReport r = [] {
+    QualityOptions o;
+    o.timing_repeats = 1;
+    return run_quality(o);
+  }();
+  return r;
+}
+
 TEST(Quality, BfappBeatsRandomAndFlatOnRelevantRecallAtEqualK) {
-  QualityOptions o;  // the demo's embedded default
-  o.timing_repeats = 1;
-  const QualityReport r = run_quality(o);
+  const QualityReport& r = demo_report();
   EXPECT_EQ(r.budget, 295);
   EXPECT_DOUBLE_EQ(r.annotation_agreement, 1.0);  // annotate() reproduces the ground truth
   ASSERT_EQ(r.rows.size(), 10u);
@@ -27,7 +35,8 @@ TEST(Quality, BfappBeatsRandomAndFlatOnRelevantRecallAtEqualK) {
   EXPECT_EQ(bfapp.mean_k, 295);
   EXPECT_EQ(flat.mean_k, 295);
   EXPECT_EQ(random.mean_k, 295);
-  // Measured with seed 1 (and seeds 2-5): bfapp 0.78-0.81, flat 0.74-0.78, random 0.38-0.39.
+  // Measured with seed 1 (and seeds 2-5): bfapp 0.768 (0.696-0.753), flat 0.684
+  // (0.628-0.678), random 0.384 (0.383-0.388).
   EXPECT_GT(bfapp.recall, flat.recall + 0.01);
   EXPECT_GT(bfapp.recall, random.recall + 0.2);
   EXPECT_TRUE(row(r, "adaptive_ratio").adaptive);
@@ -38,6 +47,50 @@ TEST(Quality, BfappBeatsRandomAndFlatOnRelevantRecallAtEqualK) {
   const auto j = nlohmann::json::parse(quality_json(r));
   EXPECT_EQ(j["rows"].size(), 10u);
   EXPECT_NE(quality_markdown(r).find("| Our BFA++ | `bfapp` |"), std::string::npos);
+}
+
+// The Inter-IP must tell the two wrist cameras apart (issue 15): each wrist's S_inter is
+// high while its own arm interacts and low while only the other arm does, on held-out
+// frames. Measured at seed 1: view accuracy 1.000 / 0.944 / 0.944; gaps 0.171 (left wrist,
+// 0.947 against 0.776) and 0.844 (right, 0.911 against 0.067). Before the fix (the carried
+// object drawn at table depth, 135 training steps) the left wrist was higher while only the
+// right arm interacted (gap -0.227, accuracy 0.750 / 0.850), and with the scene fixed
+// but the old training the left gap was 0.008 (accuracy 0.889 / 0.917): both fail here.
+TEST(Quality, InterIpSeparatesTheWristCameras) {
+  const QualityReport& r = demo_report();
+  ASSERT_EQ(r.view_accuracy.size(), 3u);
+  ASSERT_EQ(r.wrists.size(), 2u);
+  EXPECT_GE(r.view_accuracy[0], 0.99);  // the head camera always matters
+  for (std::size_t a = 0; a < 2; ++a) {
+    SCOPED_TRACE("wrist of arm " + std::to_string(a));
+    const WristSeparation& w = r.wrists[a];
+    EXPECT_GE(r.view_accuracy[1 + a], 0.92);
+    ASSERT_GT(w.own_frames, 0);
+    ASSERT_GT(w.other_only_frames, 0);
+    EXPECT_GT(w.own, 0.8);
+    EXPECT_GT(w.gap, 0.1);  // own − other_only
+  }
+  // The heads' table reports every camera and the intra head's ranking.
+  const std::string md = heads_markdown(r);
+  EXPECT_NE(md.find("top-k recall"), std::string::npos);
+  EXPECT_EQ(nlohmann::json::parse(quality_json(r))["wrists"].size(), 2u);
+}
+
+// What BFA++ is for: the task-relevant tokens of the cameras that matter in each frame.
+// Measured at seed 1: bfapp 0.925, no_inter 0.871, flat 0.942, random 0.386 (seeds 2-5:
+// bfapp 0.904-0.914, no_inter 0.845-0.854, flat 0.916-0.932). `flat` leads here; see
+// docs/strategies.md for why.
+TEST(Quality, BfappKeepsTheRelevantTokensOfTheCamerasThatMatter) {
+  const QualityReport& r = demo_report();
+  const QualityRow &bfapp = row(r, "bfapp"), &no_inter = row(r, "no_inter"),
+                   &random = row(r, "random");
+  EXPECT_GT(bfapp.focused_recall, no_inter.focused_recall + 0.03);
+  EXPECT_GT(bfapp.focused_recall, random.focused_recall + 0.3);
+  EXPECT_GT(bfapp.camera_share, no_inter.camera_share + 0.1);
+  for (const QualityRow& x : r.rows) {
+    EXPECT_GE(x.focused_recall, 0.0) << x.strategy;
+    EXPECT_LE(x.focused_recall, 1.0) << x.strategy;
+  }
 }
 
 TEST(Quality, AnotherSeedGivesOtherNumbers) {

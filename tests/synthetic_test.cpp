@@ -190,6 +190,37 @@ TEST(Synthetic, TheTargetLooksLargeInTheWristCameraWhileItsArmWorks) {
   EXPECT_GT(near_area / double(near_n), 3.0 * far_area / double(far_n));
 }
 
+// The carried object is in the fingers: its own wrist camera sees it as at the grasp
+// (the box of starting-operation), whatever the arm's height, while the head camera still
+// sees it move.
+TEST(Synthetic, ACarriedObjectLooksAsAtTheGraspInItsWristCamera) {
+  Index carried = 0;
+  for (std::uint64_t seed = 0; seed < 5; ++seed) {
+    const Episode e = make_episode(small_scene(), seed);
+    for (Index a = 0; a < e.num_arms(); ++a) {
+      const std::size_t arm = std::size_t(a), cam = std::size_t(1 + a);
+      Box grasp;
+      for (const Frame& f : e.frames)
+        if (f.phases[arm] == Phase::starting_operation) grasp = f.boxes[cam].targets[arm];
+      ASSERT_FALSE(grasp.empty());
+      // Half the image wide with the defaults (object 0.1 in a window of 0.2), centred.
+      const double w = double(small_scene().wrist_grid.cols * small_scene().patch_px);
+      EXPECT_NEAR(grasp.x1 - grasp.x0, 0.5 * w, 1e-9);
+      EXPECT_NEAR(grasp.x0 + grasp.x1, w, 1e-9);
+      for (const Frame& f : e.frames)
+        if (f.phases[arm] == Phase::moving_with_object) {
+          const Box& b = f.boxes[cam].targets[arm];
+          EXPECT_NEAR(b.x0, grasp.x0, 1e-9);
+          EXPECT_NEAR(b.x1, grasp.x1, 1e-9);
+          EXPECT_NEAR(b.y0, grasp.y0, 1e-9);
+          EXPECT_NEAR(b.y1, grasp.y1, 1e-9);
+          ++carried;
+        }
+    }
+  }
+  EXPECT_GT(carried, 0);
+}
+
 TEST(Synthetic, TheSignatureIsLearnableAndDistractorsAreNotBackground) {
   SceneOptions o;  // defaults: 3 views of 16x16, D = 64
   o.num_frames = 20;

@@ -9,6 +9,8 @@
 ///  - recall: the share of task-relevant tokens (patch label 1) that are kept;
 ///  - camera share: the share of kept tokens that come from a camera that matters in that
 ///    frame (view label 1: the head camera, and a wrist camera while its arm interacts);
+///  - focused recall: the share of task-relevant tokens of the cameras that matter in that
+///    frame (patch label 1 and view label 1) that are kept — what BFA++ is for;
 ///  - K (the mean output size where a strategy's size is adaptive) and time per call.
 /// `bfa demo` prints this table; docs/strategies.md defines the metrics for `pool`.
 
@@ -27,7 +29,7 @@ namespace bfa {
 /// Knobs of the benchmark (defaults: the demo's embedded configuration).
 struct QualityOptions {
   SceneOptions scene;          ///< pi0 geometry by default (3 views of 16x16), D = 64
-  Index train_episodes = 6;    ///< episodes the heads are fitted on
+  Index train_episodes = 10;   ///< episodes the heads are fitted on
   Index heldout_episodes = 3;  ///< episodes every strategy is scored on
   std::uint64_t seed = 1;      ///< episodes, heads' initialisation, `random`
   Index intra_hidden = 64;     ///< Intra-IP: D -> intra_hidden -> 1
@@ -40,9 +42,12 @@ struct QualityOptions {
 
   static TrainOptions default_train() {
     TrainOptions t;
-    t.epochs = 6;
-    t.batch_size = 16;
-    t.learning_rate = 3e-3;
+    // 8 epochs of batch 8 at lr 1e-2 over 10 episodes (600 frames): 600 Adam steps. With
+    // the earlier 6 epochs of batch 16 at 3e-3 over 6 episodes (135 steps) the Inter-IP had
+    // not learnt to read each wrist's own summary and followed the other arm (issue 15).
+    t.epochs = 8;
+    t.batch_size = 8;
+    t.learning_rate = 1e-2;
     return t;
   }
 };
@@ -53,11 +58,27 @@ struct QualityRow {
   std::string label;        ///< the paper's row label
   double recall = 0;        ///< kept relevant tokens / relevant tokens, over held-out frames
   double camera_share = 0;  ///< kept tokens from cameras that matter / kept tokens
-  double mean_k = 0;        ///< mean output size (K unless adaptive)
-  bool adaptive = false;    ///< the output size depends on the scores
-  bool pooled = false;      ///< outputs are pooled rows, not input tokens
-  double p50_us = 0;        ///< median time of one strategy call (scores given)
+  /// Kept tokens with patch label 1 in a view with view label 1 / tokens with both labels 1,
+  /// over held-out frames (pooled rows: credit as for `recall`, docs/strategies.md).
+  double focused_recall = 0;
+  double mean_k = 0;      ///< mean output size (K unless adaptive)
+  bool adaptive = false;  ///< the output size depends on the scores
+  bool pooled = false;    ///< outputs are pooled rows, not input tokens
+  double p50_us = 0;      ///< median time of one strategy call (scores given)
   double p99_us = 0;
+};
+
+/// How far the Inter-IP tells a wrist camera's phases apart, on the held-out frames: the
+/// mean S_inter of arm a's wrist camera over the frames where arm a interacts (`own`),
+/// and over the frames where arm a does not interact but another arm does
+/// (`other_only`; with one arm: every frame where it does not interact). `gap` =
+/// own − other_only (0 where either set of frames is empty).
+struct WristSeparation {
+  double own = 0;
+  double other_only = 0;
+  double gap = 0;
+  Index own_frames = 0;
+  Index other_only_frames = 0;
 };
 
 /// Everything the benchmark produced, for printing and pictures.
@@ -67,6 +88,9 @@ struct QualityReport {
   double annotation_agreement = 0;  ///< share of patch labels where annotate() = ground truth
   std::vector<EpochReport> epochs;  ///< training progress
   EvalMetrics heads_heldout;        ///< the trained heads on the held-out frames
+  /// Per camera: share of held-out frames where S_inter ≥ 0.5 agrees with view label ≥ 0.5.
+  std::vector<double> view_accuracy;
+  std::vector<WristSeparation> wrists;  ///< one per arm (camera 1 + a)
   Heads<float> heads;
   Index budget = 0;         ///< K of the configuration
   double heads_p50_us = 0;  ///< one Pruner::select call (heads + SAW + selection)
@@ -79,6 +103,10 @@ QualityReport run_quality(const QualityOptions& options,
 
 /// The table as GitHub-flavoured Markdown.
 std::string quality_markdown(const QualityReport& report);
+
+/// The heads' held-out quality as Markdown: per camera the view accuracy and each wrist's
+/// S_inter separation (WristSeparation), then the Intra-IP's top-k recall.
+std::string heads_markdown(const QualityReport& report);
 
 /// The table and its context as one JSON document.
 std::string quality_json(const QualityReport& report);

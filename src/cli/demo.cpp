@@ -128,8 +128,12 @@ void add_demo(CLI::App& root) {
               << rep.train.front().layout.num_tokens() << " tokens (alpha "
               << "paper default, beta " << a->quality.selection.beta << "):\n\n"
               << md << "\n";
+    const std::string heads_md = heads_markdown(rep);
+    std::cout << "Trained heads on the held-out frames (Inter-IP per camera; a wrist's S_inter "
+                 "while its arm interacts against while only the other arm does):\n\n"
+              << heads_md << "\n";
     const fs::path out(a->output);
-    std::ofstream(out / "quality.md") << md;
+    std::ofstream(out / "quality.md") << md << "\n" << heads_md;
     std::ofstream(out / "quality.json") << quality_json(rep) << "\n";
     io::save_heads((out / "heads.safetensors").string(), rep.heads);
 
