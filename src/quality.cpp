@@ -323,7 +323,10 @@ std::string heads_markdown(const QualityReport& r) {
        "other arm interacting | gap |\n"
     << "|---|---:|---:|---:|---:|\n";
   for (std::size_t v = 0; v < r.view_accuracy.size(); ++v) {
-    s << "| " << v << " | " << r.view_accuracy[v] << " | ";
+    s << "| "
+      << (v == 0 ? std::string("0 (head)")
+                 : std::to_string(v) + " (wrist of arm " + std::to_string(v - 1) + ")")
+      << " | " << r.view_accuracy[v] << " | ";
     if (v == 0 || v > r.wrists.size()) {
       s << "- | - | - |\n";
       continue;
