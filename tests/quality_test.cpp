@@ -15,7 +15,8 @@ const QualityRow& row(const QualityReport& r, const std::string& name) {
   throw std::runtime_error("no row " + name);
 }
 
-// The demo's embedded default, run once for the tests that read it.
+// The demo's embedded default, run once: ctest runs every TEST in a process of its own, so
+// the checks on it share one TEST (one training run in the suite, not three).
 const QualityReport& demo_report() {
   static const QualityReport r = [] {
     QualityOptions o;
@@ -25,7 +26,7 @@ const QualityReport& demo_report() {
   return r;
 }
 
-TEST(Quality, BfappBeatsRandomAndFlatOnRelevantRecallAtEqualK) {
+void bfapp_beats_random_and_flat_on_relevant_recall_at_equal_k() {
   const QualityReport& r = demo_report();
   EXPECT_EQ(r.budget, 295);
   EXPECT_DOUBLE_EQ(r.annotation_agreement, 1.0);  // annotate() reproduces the ground truth
@@ -56,7 +57,7 @@ TEST(Quality, BfappBeatsRandomAndFlatOnRelevantRecallAtEqualK) {
 // object drawn at table depth, 135 training steps) the left wrist was higher while only the
 // right arm interacted (gap -0.227, accuracy 0.750 / 0.850), and with the scene fixed
 // but the old training the left gap was 0.008 (accuracy 0.889 / 0.917): both fail here.
-TEST(Quality, InterIpSeparatesTheWristCameras) {
+void inter_ip_separates_the_wrist_cameras() {
   const QualityReport& r = demo_report();
   ASSERT_EQ(r.view_accuracy.size(), 3u);
   ASSERT_EQ(r.wrists.size(), 2u);
@@ -80,7 +81,7 @@ TEST(Quality, InterIpSeparatesTheWristCameras) {
 // Measured at seed 1: bfapp 0.925, no_inter 0.871, flat 0.942, random 0.386 (seeds 2-5:
 // bfapp 0.904-0.914, no_inter 0.845-0.854, flat 0.916-0.932). `flat` leads here; see
 // docs/strategies.md for why.
-TEST(Quality, BfappKeepsTheRelevantTokensOfTheCamerasThatMatter) {
+void bfapp_keeps_the_relevant_tokens_of_the_cameras_that_matter() {
   const QualityReport& r = demo_report();
   const QualityRow &bfapp = row(r, "bfapp"), &no_inter = row(r, "no_inter"),
                    &random = row(r, "random");
@@ -90,6 +91,21 @@ TEST(Quality, BfappKeepsTheRelevantTokensOfTheCamerasThatMatter) {
   for (const QualityRow& x : r.rows) {
     EXPECT_GE(x.focused_recall, 0.0) << x.strategy;
     EXPECT_LE(x.focused_recall, 1.0) << x.strategy;
+  }
+}
+
+TEST(Quality, TheDemoDefault) {
+  {
+    SCOPED_TRACE("BFA++ beats random and flat on relevant recall at equal K");
+    bfapp_beats_random_and_flat_on_relevant_recall_at_equal_k();
+  }
+  {
+    SCOPED_TRACE("the Inter-IP separates the wrist cameras");
+    inter_ip_separates_the_wrist_cameras();
+  }
+  {
+    SCOPED_TRACE("BFA++ keeps the relevant tokens of the cameras that matter");
+    bfapp_keeps_the_relevant_tokens_of_the_cameras_that_matter();
   }
 }
 
