@@ -1,0 +1,621 @@
+#!/usr/bin/env python3
+"""pi0- and RDT-shaped policies as TorchScript modules with seeded random weights.
+
+Real widths, configurable depth (Debian python3-torch only, run with /usr/bin/python3):
+
+  write    --policy pi0|rdt --out DIR [--enc-layers N] [--backbone-layers N]
+           [--expert-layers N] [--dtype f32|bf16] [--seed S]
+           writes DIR/<policy>.pt (TorchScript) and DIR/<policy>_heads.safetensors
+           (the BFA++ heads, SPEC §9 names; the module carries the same heads as its
+           `heads` method for the runtime-scores mode)
+  check    --policy pi0|rdt --dir DIR --dump DUMP.safetensors
+           reads what the C++ step wrote (inputs, encoder output, kept indices, actions)
+           and checks: (1) kept equals an independent implementation of SPEC §2-4 on the
+           encoder output, (2) the actions equal this Python reference of the same step
+           given the same kept indices (max abs difference <= 1e-5).
+
+pi0 shape: SigLIP-So400m/14-like ViT at 224² (16x16 patches of 14 px, width 1152,
+16 heads, MLP 4304) for 3 cameras -> projector to 2048 -> Gemma-2B-like prefix (width
+2048, 8 query heads and 1 KV head of 256, GeGLU MLP 16384, RMSNorm, RoPE from explicit
+position ids) over image + language tokens -> Gemma-300M-like action expert (width 1024,
+same head layout, MLP 4096) attending to the prefix's K/V cache, 10 flow steps over 50
+actions. RDT shape: the same ViT at 384² (27x27 = 729 tokens) for 3 cameras x 2 frames,
+an MLP adaptor to 2048 plus position embeddings (a side array the pruner gathers), and a
+DiT (width 2048, 32 heads, MLP 8192) over 1 time + 1 state + 64 action tokens whose odd
+blocks cross-attend the image condition and even blocks the language condition, 5
+denoising steps.
+"""
+import argparse
+import json
+import math
+import os
+import struct
+import sys
+from typing import List, Tuple
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+import torch.nn.functional as F
+
+# ----------------------------------------------------------------------------- shapes
+VIT = dict(width=1152, heads=16, mlp=4304, patch=14, layers=27)
+PI0 = dict(views=3, image=224, lang=48, vocab=1024, width=2048, heads=8, kv_heads=1,
+           head_dim=256, mlp=16384, layers=18, expert_width=1024, expert_mlp=4096,
+           expert_layers=18, actions=50, action_dim=32, flow_steps=10)
+RDT = dict(views=3, frames=2, image=384, lang=32, lang_dim=4096, width=2048, heads=32,
+           mlp=8192, layers=28, actions=64, action_dim=128, steps=5)
+HEADS = dict(intra_hidden=256, inter_hidden=64)
+
+
+# --tie and --mlp-scale (set from the command line before the modules are built).
+OPTS = dict(tie=False, mlp_scale=1)
+
+
+def stack(make, n):
+    """n layers; with --tie all n are one module (the compute of n layers, the weights of
+    one: what lets a full-depth step fit this machine's memory and disk)."""
+    if OPTS["tie"] and n > 0:
+        one = make(0)
+        return nn.ModuleList([one] * n)
+    return nn.ModuleList([make(i) for i in range(n)])
+
+
+def mlp_width(w):
+    return w // OPTS["mlp_scale"]
+
+
+def grid_of(image):
+    return image // VIT["patch"]
+
+
+# ----------------------------------------------------------------------------- blocks
+class RMSNorm(nn.Module):
+    """y = x / sqrt(mean(x²) + eps) * (1 + w), in float32 (Gemma's form)."""
+
+    def __init__(self, width: int):
+        super().__init__()
+        self.weight = nn.Parameter(torch.zeros(width))
+
+    def forward(self, x: Tensor) -> Tensor:
+        xf = x.float()
+        y = xf * torch.rsqrt(xf.pow(2).mean(-1, keepdim=True) + 1e-6)
+        return (y * (1.0 + self.weight.float())).to(x.dtype)
+
+
+def rope(x: Tensor, pos: Tensor) -> Tensor:
+    """Rotary embedding of x [H, T, d] at integer positions pos [T] (rotate-half form)."""
+    d = x.shape[-1]
+    half = d // 2
+    inv = torch.pow(10000.0, -torch.arange(0, half, dtype=torch.float32) * 2.0 / d)
+    ang = pos.to(torch.float32)[:, None] * inv[None, :]
+    cos, sin = torch.cos(ang).to(x.dtype), torch.sin(ang).to(x.dtype)
+    x1, x2 = x[..., :half], x[..., half:]
+    return torch.cat([x1 * cos - x2 * sin, x2 * cos + x1 * sin], dim=-1)
+
+
+def attend(q: Tensor, k: Tensor, v: Tensor) -> Tensor:
+    """softmax(q kᵀ / sqrt(d)) v; q [H, T, d], k and v [1 or H, S, d]; softmax in f32."""
+    s = torch.matmul(q, k.transpose(-1, -2)) * (1.0 / math.sqrt(q.shape[-1]))
+    p = torch.softmax(s.float(), dim=-1).to(q.dtype)
+    return torch.matmul(p, v)
+
+
+class VitLayer(nn.Module):
+    def __init__(self, width: int, heads: int, mlp: int):
+        super().__init__()
+        self.heads = heads
+        self.norm1 = nn.LayerNorm(width, eps=1e-6)
+        self.qkv = nn.Linear(width, 3 * width)
+        self.proj = nn.Linear(width, width)
+        self.norm2 = nn.LayerNorm(width, eps=1e-6)
+        self.fc1 = nn.Linear(width, mlp)
+        self.fc2 = nn.Linear(mlp, width)
+
+    def forward(self, x: Tensor) -> Tensor:  # x [B, T, width]
+        b, t, w = x.shape
+        qkv = self.qkv(self.norm1(x)).view(b, t, 3, self.heads, w // self.heads)
+        qkv = qkv.permute(2, 0, 3, 1, 4)  # 3, B, H, T, d
+        a = attend(qkv[0], qkv[1], qkv[2]).transpose(1, 2).reshape(b, t, w)
+        x = x + self.proj(a)
+        return x + self.fc2(F.gelu(self.fc1(self.norm2(x)), approximate="tanh"))
+
+
+class VisionTower(nn.Module):
+    """SigLIP-So400m/14-like: conv patch embedding, learned positions, pre-norm layers."""
+
+    def __init__(self, image: int, layers: int):
+        super().__init__()
+        w, g = VIT["width"], grid_of(image)
+        self.patch = nn.Conv2d(3, w, VIT["patch"], stride=VIT["patch"])
+        self.pos = nn.Parameter(torch.randn(g * g, w) * 0.02)
+        self.layers = stack(lambda i: VitLayer(w, VIT["heads"], mlp_width(VIT["mlp"])), layers)
+        self.norm = nn.LayerNorm(w, eps=1e-6)
+
+    def forward(self, images: Tensor) -> Tensor:  # [B, 3, S, S] -> [B * g², width]
+        x = self.patch(images.to(self.pos.dtype)).flatten(2).transpose(1, 2) + self.pos
+        for layer in self.layers:
+            x = layer(x)
+        x = self.norm(x)
+        return x.reshape(-1, x.shape[-1])
+
+
+class GemmaLayer(nn.Module):
+    """Pre-norm decoder layer: multi-query attention (RoPE) and a GeGLU MLP."""
+
+    def __init__(self, width: int, heads: int, kv_heads: int, head_dim: int, mlp: int):
+        super().__init__()
+        self.heads, self.kv_heads, self.head_dim = heads, kv_heads, head_dim
+        self.norm1 = RMSNorm(width)
+        self.q = nn.Linear(width, heads * head_dim, bias=False)
+        self.k = nn.Linear(width, kv_heads * head_dim, bias=False)
+        self.v = nn.Linear(width, kv_heads * head_dim, bias=False)
+        self.o = nn.Linear(heads * head_dim, width, bias=False)
+        self.norm2 = RMSNorm(width)
+        self.gate = nn.Linear(width, mlp, bias=False)
+        self.up = nn.Linear(width, mlp, bias=False)
+        self.down = nn.Linear(mlp, width, bias=False)
+
+    def qkv(self, x: Tensor, pos: Tensor) -> Tuple[Tensor, Tensor, Tensor]:
+        t = x.shape[0]
+        h = self.norm1(x)
+        q = self.q(h).view(t, self.heads, self.head_dim).transpose(0, 1)
+        k = self.k(h).view(t, self.kv_heads, self.head_dim).transpose(0, 1)
+        v = self.v(h).view(t, self.kv_heads, self.head_dim).transpose(0, 1)
+        return rope(q, pos), rope(k, pos), v
+
+    def finish(self, x: Tensor, a: Tensor) -> Tensor:
+        x = x + self.o(a.transpose(0, 1).reshape(x.shape[0], -1))
+        h = self.norm2(x)
+        return x + self.down(F.gelu(self.gate(h), approximate="tanh") * self.up(h))
+
+
+class TorchHeads(nn.Module):
+    """The BFA++ heads as the runtime would run them itself (f32): S_intra, S_inter."""
+
+    def __init__(self, views: int, width: int):
+        super().__init__()
+        self.views = views
+        self.intra = nn.Sequential(nn.Linear(width, HEADS["intra_hidden"]), nn.GELU(),
+                                   nn.Linear(HEADS["intra_hidden"], 1))
+        self.inter = nn.Sequential(nn.Linear(views * width, HEADS["inter_hidden"]), nn.GELU(),
+                                   nn.Linear(HEADS["inter_hidden"], views))
+
+    def forward(self, tokens: Tensor) -> Tuple[Tensor, Tensor]:
+        t = tokens.float()
+        intra = torch.sigmoid(self.intra(t)).reshape(-1)
+        summary = t.view(self.views, -1, t.shape[-1]).mean(1).reshape(1, -1)
+        return intra, torch.sigmoid(self.inter(summary)).reshape(-1)
+
+
+def time_embedding(t: float, width: int) -> Tensor:
+    half = width // 2
+    f = torch.exp(-math.log(10000.0) * torch.arange(half, dtype=torch.float32) / half)
+    a = f * t * 1000.0
+    return torch.cat([torch.sin(a), torch.cos(a)])
+
+
+# ----------------------------------------------------------------------------- pi0
+class Pi0(nn.Module):
+    def __init__(self, enc_layers: int, layers: int, expert_layers: int):
+        super().__init__()
+        c = PI0
+        self.views, self.actions, self.steps = c["views"], c["actions"], c["flow_steps"]
+        self.expert_width = c["expert_width"]
+        self.depths: List[int] = [enc_layers, layers, expert_layers]  # encoder, prefix, expert
+        self.vision = VisionTower(c["image"], enc_layers)
+        self.projector = nn.Linear(VIT["width"], c["width"])
+        self.embed = nn.Embedding(c["vocab"], c["width"])
+        self.prefix_layers = stack(lambda i: GemmaLayer(
+            c["width"], c["heads"], c["kv_heads"], c["head_dim"], mlp_width(c["mlp"])), layers)
+        ew = c["expert_width"]
+        self.state_in = nn.Linear(c["action_dim"], ew)
+        self.action_in = nn.Linear(c["action_dim"], ew)
+        self.time_in = nn.Linear(2 * ew, ew)
+        self.time_out = nn.Linear(ew, ew)
+        self.expert_layers = stack(lambda i: GemmaLayer(
+            ew, c["heads"], c["kv_heads"], c["head_dim"], mlp_width(c["expert_mlp"])), expert_layers)
+        self.expert_norm = RMSNorm(ew)
+        self.action_out = nn.Linear(ew, c["action_dim"])
+        self.heads = TorchHeads(self.views, VIT["width"])
+
+    @torch.jit.export
+    def encode(self, images: Tensor, as_bf16: bool) -> Tensor:
+        """[3, 3, 224, 224] -> image tokens [768, 1152] (bf16 or the module's dtype)."""
+        x = self.vision(images)
+        return x.to(torch.bfloat16) if as_bf16 else x
+
+    @torch.jit.export
+    def score(self, tokens: Tensor) -> Tuple[Tensor, Tensor]:
+        return self.heads(tokens)
+
+    @torch.jit.export
+    def prefix(self, image_tokens: Tensor, lang_ids: Tensor, pos: Tensor) -> Tensor:
+        """Image tokens [T, 1152] + language ids [L] at positions pos [T + L] -> the
+        prefix's K/V cache [layers, 2, T + L, 256]."""
+        w = self.projector.weight
+        x = torch.cat([self.projector(image_tokens.to(w.dtype)), self.embed(lang_ids)], 0)
+        x = x * math.sqrt(float(x.shape[-1]))
+        caches: List[Tensor] = []
+        for layer in self.prefix_layers:
+            q, k, v = layer.qkv(x, pos)
+            caches.append(torch.stack([k[0], v[0]]))
+            x = layer.finish(x, attend(q, k, v))
+        return torch.stack(caches)
+
+    @torch.jit.export
+    def act(self, cache: Tensor, suffix_pos: Tensor, state: Tensor, noise: Tensor) -> Tensor:
+        """Flow matching: 10 Euler steps from noise [50, 32] to actions; every step the
+        expert's 1 state + 50 action tokens attend to the cached prefix K/V and to
+        themselves."""
+        x = noise
+        dt = -1.0 / self.steps
+        w = self.state_in.weight
+        s_tok = self.state_in(state.to(w.dtype)).view(1, -1)
+        for i in range(self.steps):
+            t = 1.0 + i * dt
+            te = time_embedding(t, self.expert_width).to(w.dtype).expand(self.actions, -1)
+            a = self.action_in(x.to(w.dtype))
+            a = self.time_out(F.silu(self.time_in(torch.cat([a, te], 1))))
+            h = torch.cat([s_tok, a], 0)
+            for j, layer in enumerate(self.expert_layers):
+                q, k, v = layer.qkv(h, suffix_pos)
+                kk = torch.cat([cache[j, 0].unsqueeze(0), k], 1)
+                vv = torch.cat([cache[j, 1].unsqueeze(0), v], 1)
+                h = layer.finish(h, attend(q, kk, vv))
+            vel = self.action_out(self.expert_norm(h[1:])).float()
+            x = x + dt * vel
+        return x
+
+
+# ----------------------------------------------------------------------------- RDT
+class DitBlock(nn.Module):
+    def __init__(self, width: int, heads: int, mlp: int, image_cond: bool):
+        super().__init__()
+        self.heads, self.image_cond = heads, image_cond
+        self.norm1 = RMSNorm(width)
+        self.qkv = nn.Linear(width, 3 * width)
+        self.proj = nn.Linear(width, width)
+        self.norm2 = RMSNorm(width)
+        self.cq = nn.Linear(width, width)
+        self.ckv = nn.Linear(width, 2 * width)
+        self.cproj = nn.Linear(width, width)
+        self.norm3 = RMSNorm(width)
+        self.fc1 = nn.Linear(width, mlp)
+        self.fc2 = nn.Linear(mlp, width)
+
+    def kv(self, cond: Tensor) -> Tensor:
+        """The condition's K/V [2, S, width] (the part a runtime can cache per step)."""
+        return self.ckv(cond).view(cond.shape[0], 2, -1).transpose(0, 1)
+
+    def forward(self, x: Tensor, kv: Tensor) -> Tensor:
+        t, w = x.shape
+        d = w // self.heads
+        qkv = self.qkv(self.norm1(x)).view(t, 3, self.heads, d).permute(1, 2, 0, 3)
+        x = x + self.proj(attend(qkv[0], qkv[1], qkv[2]).transpose(0, 1).reshape(t, w))
+        q = self.cq(self.norm2(x)).view(t, self.heads, d).transpose(0, 1)
+        s = kv.shape[1]
+        k = kv[0].view(s, self.heads, d).transpose(0, 1)
+        v = kv[1].view(s, self.heads, d).transpose(0, 1)
+        x = x + self.cproj(attend(q, k, v).transpose(0, 1).reshape(t, w))
+        return x + self.fc2(F.gelu(self.fc1(self.norm3(x)), approximate="tanh"))
+
+
+class Rdt(nn.Module):
+    def __init__(self, enc_layers: int, layers: int):
+        super().__init__()
+        c = RDT
+        w = c["width"]
+        self.width, self.actions, self.steps = w, c["actions"], c["steps"]
+        self.views = c["views"] * c["frames"]
+        self.depths: List[int] = [enc_layers, layers, layers]  # encoder, DiT (condition, act)
+        n = self.views * grid_of(c["image"]) ** 2
+        self.vision = VisionTower(c["image"], enc_layers)
+        self.adaptor1 = nn.Linear(VIT["width"], w)
+        self.adaptor2 = nn.Linear(w, w)
+        self.lang_adaptor = nn.Linear(c["lang_dim"], w)
+        self.state_in = nn.Linear(c["action_dim"], w)
+        self.action_in = nn.Linear(c["action_dim"], w)
+        self.time_mlp = nn.Linear(w, w)
+        # Position embeddings of the 6 x 729 image tokens (frame, camera, patch): a side
+        # array of the pruner, gathered with the kept tokens.
+        self.image_pos = nn.Parameter(torch.randn(n, w) * 0.02)
+        # Blocks alternate language (even) and image (odd) conditions; tied weights keep
+        # one block of each kind.
+        self.blocks = nn.ModuleList()
+        pair = [DitBlock(w, c["heads"], mlp_width(c["mlp"]), k == 1) for k in range(2)]
+        for i in range(layers):
+            self.blocks.append(pair[i % 2] if OPTS["tie"]
+                               else DitBlock(w, c["heads"], mlp_width(c["mlp"]), i % 2 == 1))
+        self.norm = RMSNorm(w)
+        self.action_out = nn.Linear(w, c["action_dim"])
+        self.heads = TorchHeads(self.views, VIT["width"])
+
+    @torch.jit.export
+    def encode(self, images: Tensor, as_bf16: bool) -> Tensor:
+        """The current frame's 3 images [3, 3, 384, 384] -> [3·729, 1152]."""
+        x = self.vision(images)
+        return x.to(torch.bfloat16) if as_bf16 else x
+
+    @torch.jit.export
+    def score(self, tokens: Tensor) -> Tuple[Tensor, Tensor]:
+        return self.heads(tokens)
+
+    @torch.jit.export
+    def condition(self, image_tokens: Tensor, pos: Tensor, lang: Tensor) -> Tuple[Tensor, Tensor]:
+        """Image tokens [T, 1152] with their position embeddings [T, 2048] and language
+        embeddings [32, 4096] -> the K/V of every block's condition: image blocks
+        [n_img, 2, T, 2048], language blocks [n_lang, 2, 32, 2048]."""
+        w = self.adaptor1.weight
+        cond = self.adaptor2(F.gelu(self.adaptor1(image_tokens.to(w.dtype)), approximate="tanh"))
+        cond = cond + pos.to(w.dtype)
+        lc = self.lang_adaptor(lang.to(w.dtype))
+        img: List[Tensor] = []
+        txt: List[Tensor] = []
+        for blk in self.blocks:
+            if blk.image_cond:
+                img.append(blk.kv(cond))
+            else:
+                txt.append(blk.kv(lc))
+        if len(img) == 0:
+            img.append(torch.zeros(2, 1, self.width, dtype=w.dtype))
+        return torch.stack(img), torch.stack(txt)
+
+    @torch.jit.export
+    def act(self, img_kv: Tensor, lang_kv: Tensor, state: Tensor, noise: Tensor) -> Tensor:
+        """5 denoising steps over 64 actions [64, 128]; the condition K/V are computed
+        once per control step (`condition`) and reused by every step."""
+        w = self.state_in.weight
+        x = noise
+        dt = -1.0 / self.steps
+        s_tok = self.state_in(state.to(w.dtype)).view(1, -1)
+        for i in range(self.steps):
+            t = 1.0 + i * dt
+            te = self.time_mlp(time_embedding(t, self.width).to(w.dtype)).view(1, -1)
+            h = torch.cat([te, s_tok, self.action_in(x.to(w.dtype))], 0)
+            ji = 0
+            jl = 0
+            for blk in self.blocks:
+                if blk.image_cond:
+                    h = blk(h, img_kv[ji])
+                    ji += 1
+                else:
+                    h = blk(h, lang_kv[jl])
+                    jl += 1
+            x = x + dt * self.action_out(self.norm(h[2:])).float()
+        return x
+
+
+# ----------------------------------------------------------------------------- files
+def write_safetensors(path, tensors, metadata=None):
+    """SPEC §9: 8-byte little-endian header length, JSON header, raw little-endian data."""
+    header, blobs, offset = {}, [], 0
+    if metadata:
+        header["__metadata__"] = metadata
+    for name, arr in tensors.items():
+        arr = np.ascontiguousarray(arr)
+        dtype = {np.dtype(np.float32): "F32", np.dtype(np.float64): "F64"}[arr.dtype]
+        raw = arr.astype(arr.dtype.newbyteorder("<")).tobytes()
+        header[name] = {"dtype": dtype, "shape": list(arr.shape),
+                        "data_offsets": [offset, offset + len(raw)]}
+        blobs.append(raw)
+        offset += len(raw)
+    text = json.dumps(header).encode()
+    text += b" " * ((8 - len(text) % 8) % 8)
+    with open(path, "wb") as f:
+        f.write(struct.pack("<Q", len(text)))
+        f.write(text)
+        for b in blobs:
+            f.write(b)
+
+
+def read_safetensors(path):
+    with open(path, "rb") as f:
+        data = f.read()
+    (n,) = struct.unpack("<Q", data[:8])
+    header = json.loads(data[8:8 + n])
+    out = {}
+    for name, info in header.items():
+        if name == "__metadata__":
+            continue
+        b, e = info["data_offsets"]
+        raw = data[8 + n + b:8 + n + e]
+        if info["dtype"] == "BF16":
+            u = np.frombuffer(raw, dtype="<u2").astype(np.uint32) << 16
+            arr = u.view(np.float32)
+        else:
+            arr = np.frombuffer(raw, dtype={"F32": "<f4", "F64": "<f8"}[info["dtype"]])
+        out[name] = arr.reshape(info["shape"]).copy()
+    return out
+
+
+def heads_state(heads: TorchHeads):
+    """The heads under SPEC §9 names (intra.0/intra.2, inter.0/inter.2)."""
+    return {k: v.detach().float().numpy() for k, v in heads.state_dict().items()}
+
+
+# ----------------------------------------------------------------------------- write
+def cmd_write(a):
+    OPTS.update(tie=a.tie, mlp_scale=a.mlp_scale)
+    torch.manual_seed(a.seed)
+    dtype = {"f32": torch.float32, "bf16": torch.bfloat16}[a.dtype]
+    if a.policy == "pi0":
+        m = Pi0(a.enc_layers, a.backbone_layers, a.expert_layers)
+    else:
+        m = Rdt(a.enc_layers, a.backbone_layers)
+    m.eval()
+    heads = heads_state(m.heads)
+    # Weights in `dtype`; the heads stay f32 (they run on f32 copies of the tokens).
+    for name, mod in m.named_children():
+        if name != "heads":
+            mod.to(dtype)
+    for name, p in m.named_parameters(recurse=False):
+        p.data = p.data.to(dtype)
+    os.makedirs(a.out, exist_ok=True)
+    with torch.no_grad():
+        torch.jit.save(torch.jit.script(m), os.path.join(a.out, a.policy + ".pt"))
+    write_safetensors(os.path.join(a.out, a.policy + "_heads.safetensors"), heads,
+                      {"activation": "gelu"})
+    print(f"wrote {a.out}/{a.policy}.pt ({a.dtype}; encoder {a.enc_layers}, backbone "
+          f"{a.backbone_layers}, expert {a.expert_layers} layers{', tied' if a.tie else ''}, "
+          f"MLP widths / {a.mlp_scale}) and the heads")
+
+
+# ----------------------------------------------------------------------------- check
+def layout(policy):
+    if policy == "pi0":
+        g = grid_of(PI0["image"])
+        return [(g, g)] * PI0["views"]
+    g = grid_of(RDT["image"])
+    return [(g, g)] * (RDT["views"] * RDT["frames"])
+
+
+def default_alpha(v):
+    return [0.3, 0.2, 0.2] if v == 3 else [0.2] * v
+
+
+def reference_scores(heads, tokens, views):
+    """SPEC §2 in float64 from the heads file: S_intra per row, S_inter per view."""
+    t = torch.from_numpy(tokens.astype(np.float64))
+    w = {k: torch.from_numpy(v.astype(np.float64)) for k, v in heads.items()}
+
+    def mlp(x, p):
+        h = F.gelu(x @ w[p + ".0.weight"].T + w[p + ".0.bias"])
+        return torch.sigmoid(h @ w[p + ".2.weight"].T + w[p + ".2.bias"])
+
+    intra = mlp(t, "intra").reshape(-1).numpy()
+    inter = mlp(t.view(views, -1, t.shape[1]).mean(1).reshape(1, -1), "inter").reshape(-1).numpy()
+    return intra, inter
+
+
+def reference_select(intra, inter, grids, alpha, beta, eps=0.01):
+    """SPEC §3-4, written out directly: SAW with minmax normalisation, local top keep_v by
+    R, global top K by F = S_inter·Ŝ; ties to the smaller global index."""
+    survivors, fvals, off = [], [], 0
+    for v, (h, w) in enumerate(grids):
+        n = h * w
+        s = intra[off:off + n]
+        r, c = np.divmod(np.arange(n), w)
+        dist = np.sqrt((r[:, None] - r[None, :]) ** 2 + (c[:, None] - c[None, :]) ** 2)
+        R = (s[None, :] / (dist + eps)).sum(1)
+        span = R.max() - R.min()
+        hat = (R - R.min()) / span if span > 0 else np.ones(n)
+        keep = n - int(math.floor(alpha[v] * n + 1e-9))
+        order = np.lexsort((np.arange(n), -R))[:keep]
+        for i in order:
+            survivors.append(off + i)
+            fvals.append(inter[v] * hat[i])
+        off += n
+    survivors, fvals = np.array(survivors), np.array(fvals)
+    m = len(survivors)
+    k = m - int(math.floor(beta * m + 1e-9))
+    order = np.lexsort((survivors, -fvals))[:k]
+    return np.sort(survivors[order])
+
+
+def pi0_positions(kept, n_img):
+    lang = PI0["lang"]
+    pos = np.concatenate([kept, n_img + np.arange(lang)])
+    suffix = n_img + lang + np.arange(1 + PI0["actions"])
+    return torch.from_numpy(pos.astype(np.int64)), torch.from_numpy(suffix.astype(np.int64))
+
+
+def reference_actions(policy, m, d, tokens, kept, prefix):
+    """The same step in Python: the kept rows of the encoder output, position ids (pi0)
+    or position embeddings (RDT) of the kept tokens, the backbone, the actions."""
+    idx = torch.from_numpy(kept.astype(np.int64))
+    with torch.no_grad():
+        if policy == "pi0":
+            pos, suffix = pi0_positions(kept, tokens.shape[0])
+            cache = m.prefix(tokens[idx], torch.from_numpy(d["lang"].astype(np.int64)), pos)
+            return m.act(cache, suffix, torch.from_numpy(d["state"]),
+                         torch.from_numpy(d[prefix + "noise"])).numpy()
+        img_kv, lang_kv = m.condition(tokens[idx], m.image_pos[idx], torch.from_numpy(d["lang"]))
+        return m.act(img_kv, lang_kv, torch.from_numpy(d["state"]),
+                     torch.from_numpy(d[prefix + "noise"])).numpy()
+
+
+def cmd_check(a):
+    torch.set_num_threads(a.threads)
+    torch._C._set_graph_executor_optimize(False)  # as the C++ step runs it
+    m = torch.jit.load(os.path.join(a.dir, a.policy + ".pt"))
+    heads = read_safetensors(os.path.join(a.dir, a.policy + "_heads.safetensors"))
+    d = read_safetensors(a.dump)
+    grids = layout(a.policy)
+    alpha, beta = default_alpha(len(grids)), float(d["beta"][0])
+    ok = True
+
+    def report(what, good, detail):
+        nonlocal ok
+        ok &= good
+        print(f"{'ok  ' if good else 'FAIL'} {what}: {detail}")
+
+    bf16 = d["tokens"].dtype == np.float32 and bool(d["tokens_bf16"][0])
+    tokens_np = d["tokens"]
+    # (1) The C++ encoder output is this module's encoder output on the same images.
+    with torch.no_grad():
+        enc = m.encode(torch.from_numpy(d["images"]), bf16).float().numpy()
+    if a.policy == "rdt":  # the previous frame's tokens come from the runtime's cache
+        enc = np.concatenate([d["previous"], enc], 0)
+    report("encoder output", np.array_equal(enc, tokens_np),
+           f"max |diff| {np.abs(enc - tokens_np).max():.3g} ({'bf16' if bf16 else 'f32'})")
+    # (2) kept = SPEC §2-4 on the encoder output, independently.
+    intra, inter = reference_scores(heads, tokens_np, len(grids))
+    ref = reference_select(intra, inter, grids, alpha, beta)
+    kept = d["kept"].astype(np.int64)
+    report("kept = SPEC §2-4 on the encoder output", np.array_equal(ref, kept),
+           f"K={len(kept)}, {len(np.setxor1d(ref, kept))} indices differ")
+    # (3) the pruned step's actions = the Python reference given the same kept.
+    tokens = torch.from_numpy(tokens_np).to(m.projector.weight.dtype if a.policy == "pi0"
+                                             else m.adaptor1.weight.dtype)
+    if bf16:
+        tokens = torch.from_numpy(tokens_np).to(torch.bfloat16)
+    act = reference_actions(a.policy, m, d, tokens, kept, "")
+    diff = np.abs(act - d["actions"]).max()
+    report("pruned-step actions = Python reference", diff <= 1e-5, f"max |diff| {diff:.3g}")
+    # (4) runtime-scores mode: the module's own heads, bfa::Selector on the scores.
+    with torch.no_grad():
+        s_intra, s_inter = m.score(tokens)
+    ref_s = reference_select(s_intra.double().numpy(), s_inter.double().numpy(), grids, alpha, beta)
+    kept_s = d["kept_scores"].astype(np.int64)
+    report("scores-mode kept = SPEC §3-4 on the module's scores", np.array_equal(ref_s, kept_s),
+           f"{len(np.setxor1d(ref_s, kept_s))} indices differ")
+    act_s = reference_actions(a.policy, m, d, tokens, kept_s, "")
+    diff = np.abs(act_s - d["actions_scores"]).max()
+    report("scores-mode actions = Python reference", diff <= 1e-5, f"max |diff| {diff:.3g}")
+    # (5) the full step = the reference with every token kept.
+    act_f = reference_actions(a.policy, m, d, tokens, np.arange(tokens_np.shape[0]), "")
+    diff = np.abs(act_f - d["actions_full"]).max()
+    report("full-step actions = Python reference", diff <= 1e-5, f"max |diff| {diff:.3g}")
+    return 0 if ok else 1
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    sub = p.add_subparsers(dest="cmd", required=True)
+    w = sub.add_parser("write")
+    w.add_argument("--policy", choices=["pi0", "rdt"], required=True)
+    w.add_argument("--out", required=True)
+    w.add_argument("--enc-layers", type=int, default=1)
+    w.add_argument("--backbone-layers", type=int, default=1)
+    w.add_argument("--expert-layers", type=int, default=1)
+    w.add_argument("--dtype", choices=["f32", "bf16"], default="f32")
+    w.add_argument("--seed", type=int, default=13)
+    w.add_argument("--tie", action="store_true",
+                   help="one weight set per layer stack (full-depth compute, one layer's memory)")
+    w.add_argument("--mlp-scale", type=int, default=1,
+                   help="divide every MLP hidden width by this (the CI test: token shapes "
+                        "and attention widths stay real, the step runs in seconds)"),
+    c = sub.add_parser("check")
+    c.add_argument("--policy", choices=["pi0", "rdt"], required=True)
+    c.add_argument("--dir", required=True)
+    c.add_argument("--dump", required=True)
+    c.add_argument("--threads", type=int, default=1)
+    a = p.parse_args()
+    if a.cmd == "write":
+        return cmd_write(a)
+    return cmd_check(a)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

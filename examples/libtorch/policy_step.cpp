@@ -1,0 +1,713 @@
+/// @file policy_step.cpp
+/// One control step of a pi0- or RDT-shaped policy the way a C++ runtime runs it on
+/// LibTorch, with bfa between the vision encoder and the backbone.
+///
+///   images --encode--> tokens (N x 1152, f32 or bf16, LibTorch's memory)
+///          --bfa::Pruner (reads that memory in place, writes K rows into a tensor
+///            allocated once)--> K tokens + their position ids (pi0) or position
+///            embeddings (RDT, a SideArray) --backbone--> actions
+///
+/// Three modes: `full` (no pruning, N tokens), `pruned` (bfa::Pruner runs the heads),
+/// `scores` (the module's own heads run in TorchScript, only the scores go to
+/// bfa::Selector, then the kept rows are gathered). Every tensor the backbone sees has
+/// the same shape step after step.
+///
+///   policy_step check --policy pi0|rdt --dir DIR [--bf16] --dump OUT.safetensors
+///   policy_step bench --policy P --dir DIR [--dir2 DIR2] [--threads 1,2] [--reps R]
+///                     [--bf16] [--betas 0.5] [--out FILE.md]
+///   policy_step sweep --policy P --dir DIR --dir2 DIR2 --betas 0,0.1,...
+///                     [--threads 2] [--reps R] [--png FILE] [--out FILE.md]
+///
+/// `bench` with two directories (the same policy at two depths) also composes the step
+/// at full depth from the per-layer costs (difference of the two depths).
+
+#include <ATen/Parallel.h>
+#include <torch/script.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cstdio>
+#include <fstream>
+#include <iostream>
+#include <map>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include "bfa/io/safetensors.hpp"
+#include "bfa/io/weights.hpp"
+#include "bfa/pruner.hpp"
+#include "bfa/quality.hpp"
+#include "bfa/selection.hpp"
+#include "bfa/viz.hpp"
+
+#ifdef BFA_COUNT_ALLOCATIONS
+#include "alloc_counter.hpp"
+#endif
+
+namespace {
+
+using Clock = std::chrono::steady_clock;
+using bfa::Index;
+
+double ms_since(Clock::time_point t0) {
+  return std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+}
+
+template <class F>
+long count_allocations(F&& f) {
+#ifdef BFA_COUNT_ALLOCATIONS
+  return bfa::testing::allocations_in(f);
+#else
+  f();
+  return -1;
+#endif
+}
+
+// The shapes the Python script writes (make_policies.py).
+constexpr Index kWidth = 1152;
+constexpr Index kPi0Lang = 48, kPi0Actions = 50, kPi0ActionDim = 32, kPi0Vocab = 1024;
+constexpr Index kRdtLang = 32, kRdtLangDim = 4096, kRdtActions = 64, kRdtActionDim = 128;
+constexpr Index kRdtPosWidth = 2048;
+
+enum class Mode { full, pruned, scores };
+const char* mode_name(Mode m) {
+  return m == Mode::full ? "full" : m == Mode::pruned ? "pruned" : "scores";
+}
+
+/// Component times of one step, ms.
+struct Times {
+  double encode = 0;     ///< the vision encoder (RDT: 3 new images; the previous frame is cached)
+  double heads = 0;      ///< scores mode: the TorchScript heads
+  double bfa = 0;        ///< bfa's part: Pruner::prune, or Selector::select + gathers
+  double backbone = 0;   ///< pi0: the prefix (K/V cache); RDT: the condition's K/V
+  double act = 0;        ///< pi0: 10 flow steps of the expert; RDT: 5 denoising steps
+  long allocations = 0;  ///< heap allocations inside bfa's part
+  double total() const { return encode + heads + bfa + backbone + act; }
+};
+
+/// What bfa needs per configuration (β): the pruner, the selector of the scores mode,
+/// and the K-row tensors the backbone reads, allocated once.
+struct Pruning {
+  double beta;
+  std::unique_ptr<bfa::Pruner<float>> pruner;
+  std::unique_ptr<bfa::Selector<float>> selector;
+  bfa::BasicSelection<float> selection;
+  torch::Tensor tokens;     // K x 1152, the encoder's dtype
+  torch::Tensor positions;  // pi0: K + L position ids (int64)
+  torch::Tensor pos_embed;  // RDT: K x 2048 position embeddings (module dtype)
+  Index k = 0;
+};
+
+class Policy {
+ public:
+  Policy(std::string policy, const std::string& dir, bool bf16)
+      : policy_(std::move(policy)), bf16_(bf16) {
+    const bool pi0 = policy_ == "pi0";
+    BFA_CHECK(pi0 || policy_ == "rdt", "--policy is '", policy_, "' but must be pi0 or rdt");
+    module_ = torch::jit::load(dir + "/" + policy_ + ".pt");
+    module_.eval();
+    heads_path_ = dir + "/" + policy_ + "_heads.safetensors";
+    for (auto d : module_.attr("depths").toIntList()) depths_.push_back(d);
+    views_ = pi0 ? 3 : 6;
+    grid_ = pi0 ? 16 : 27;
+    layout_ = bfa::ViewLayout::uniform(views_, grid_, grid_);
+    n_ = layout_.num_tokens();
+    torch::manual_seed(7);
+    const Index cams = 3, side = pi0 ? 224 : 384;
+    images_ = torch::randn({cams, 3, side, side});
+    previous_images_ = torch::randn({cams, 3, side, side});
+    if (pi0) {
+      lang_ = torch::randint(kPi0Vocab, {kPi0Lang}, torch::kLong);
+      state_ = torch::randn({kPi0ActionDim});
+      noise_ = torch::randn({kPi0Actions, kPi0ActionDim});
+      full_positions_ = torch::arange(n_ + kPi0Lang, torch::kLong);
+      suffix_positions_ =
+          torch::arange(n_ + kPi0Lang, n_ + kPi0Lang + 1 + kPi0Actions, torch::kLong);
+    } else {
+      lang_ = torch::randn({kRdtLang, kRdtLangDim});
+      state_ = torch::randn({kRdtActionDim});
+      noise_ = torch::randn({kRdtActions, kRdtActionDim});
+      image_pos_ = module_.attr("image_pos").toTensor().detach().contiguous();
+      BFA_CHECK(image_pos_.size(0) == n_ && image_pos_.size(1) == kRdtPosWidth, "image_pos is ",
+                image_pos_.size(0), " x ", image_pos_.size(1), " but must be ", n_, " x ",
+                kRdtPosWidth);
+      // The runtime's token buffer: previous frame (3 views), then the current one.
+      buffer_ = torch::empty({n_, kWidth}, torch::TensorOptions().dtype(token_dtype()));
+      reset_history();
+    }
+  }
+
+  /// RDT: the runtime's cache holds the previous frame's tokens (encoded at the last
+  /// step); this primes it with the encoding of `previous_images_`.
+  void reset_history() {
+    if (policy_ != "rdt") return;
+    c10::InferenceMode guard;
+    buffer_.narrow(0, n_ / 2, n_ / 2).copy_(encode_raw(previous_images_));
+  }
+
+  const std::string& policy() const { return policy_; }
+  const std::vector<long>& depths() const { return depths_; }
+  Index num_tokens() const { return n_; }
+  torch::ScalarType token_dtype() const { return bf16_ ? torch::kBFloat16 : module_dtype(); }
+  torch::ScalarType module_dtype() const {
+    const char* p = policy_ == "pi0" ? "projector" : "adaptor1";
+    return module_.attr(p).toModule().attr("weight").toTensor().scalar_type();
+  }
+
+  /// Configures bfa for one β: heads from the file, K from (N_v, α, β), K-row tensors.
+  Pruning make_pruning(double beta) const {
+    Pruning p;
+    p.beta = beta;
+    bfa::PrunerOptions opt;
+    opt.selection.beta = beta;
+    bfa::io::HeadsExpectation expect;
+    expect.token_dim = kWidth;
+    expect.num_views = views_;
+    p.pruner = std::make_unique<bfa::Pruner<float>>(bfa::io::load_heads<float>(heads_path_, expect),
+                                                    layout_, opt);
+    p.selector = std::make_unique<bfa::Selector<float>>(layout_, opt.selection);
+    p.selection = p.selector->make_result();
+    p.k = p.pruner->output_size();
+    p.tokens = torch::empty({p.k, kWidth}, torch::TensorOptions().dtype(token_dtype()));
+    if (policy_ == "pi0") {
+      p.positions = torch::arange(n_ - p.k, n_ + kPi0Lang, torch::kLong);  // tail: language
+    } else {
+      p.pos_embed = torch::empty({p.k, kRdtPosWidth}, image_pos_.options());
+    }
+    return p;
+  }
+
+  /// One control step; returns the actions.
+  torch::Tensor step(Mode mode, Pruning& p, Times& t) {
+    c10::InferenceMode guard;
+    auto t0 = Clock::now();
+    torch::Tensor tokens = encode_step();
+    t.encode = ms_since(t0);
+    torch::Tensor kept_tokens = tokens, positions = full_positions_, pos_embed = image_pos_;
+    if (mode == Mode::pruned) {
+      t0 = Clock::now();
+      t.allocations = count_allocations([&] { prune(tokens, p); });
+      t.bfa = ms_since(t0);
+    } else if (mode == Mode::scores) {
+      t0 = Clock::now();
+      auto s = module_.run_method("score", tokens).toTuple();
+      torch::Tensor intra = s->elements()[0].toTensor(), inter = s->elements()[1].toTensor();
+      t.heads = ms_since(t0);
+      t0 = Clock::now();
+      t.allocations = count_allocations([&] { select_and_gather(tokens, intra, inter, p); });
+      t.bfa = ms_since(t0);
+    }
+    if (mode != Mode::full) {
+      kept_tokens = p.tokens;
+      positions = p.positions;
+      pos_embed = p.pos_embed;
+    }
+    t0 = Clock::now();
+    torch::Tensor actions;
+    if (policy_ == "pi0") {
+      torch::Tensor cache = module_.run_method("prefix", kept_tokens, lang_, positions).toTensor();
+      t.backbone = ms_since(t0);
+      t0 = Clock::now();
+      actions = module_.run_method("act", cache, suffix_positions_, state_, noise_).toTensor();
+    } else {
+      auto kv = module_.run_method("condition", kept_tokens, pos_embed, lang_).toTuple();
+      t.backbone = ms_since(t0);
+      t0 = Clock::now();
+      actions = module_
+                    .run_method("act", kv->elements()[0].toTensor(), kv->elements()[1].toTensor(),
+                                state_, noise_)
+                    .toTensor();
+    }
+    t.act = ms_since(t0);
+    return actions;
+  }
+
+  // For the check: what the step saw.
+  torch::Tensor last_tokens;
+  torch::Tensor images() const { return images_; }
+  torch::Tensor lang() const { return lang_; }
+  torch::Tensor state() const { return state_; }
+  torch::Tensor noise() const { return noise_; }
+
+ private:
+  torch::Tensor encode_raw(const torch::Tensor& images) {
+    return module_.run_method("encode", images, bf16_).toTensor().contiguous();
+  }
+
+  // pi0: the encoder output is the token matrix. RDT: the runtime keeps the previous
+  // frame's tokens (encoded one step ago) and appends the current frame's.
+  torch::Tensor encode_step() {
+    if (policy_ == "pi0") return last_tokens = encode_raw(images_);
+    const Index half = n_ / 2;
+    buffer_.narrow(0, 0, half).copy_(buffer_.narrow(0, half, half));
+    torch::Tensor cur = encode_raw(images_);
+    buffer_.narrow(0, half, half).copy_(cur);
+    // The next step's "previous frame" is this frame: keep the images as they are, the
+    // buffer's second half now holds them.
+    return last_tokens = buffer_;
+  }
+
+  template <class T>
+  static bfa::TokenMap<T> view_of(const torch::Tensor& t) {
+    return bfa::TokenMap<T>(reinterpret_cast<const T*>(t.data_ptr()), t.size(0), t.size(1),
+                            t.stride(0));
+  }
+  template <class T>
+  static bfa::MutableTokenMap<T> mutable_view_of(torch::Tensor& t) {
+    return bfa::MutableTokenMap<T>(reinterpret_cast<T*>(t.data_ptr()), t.size(0), t.size(1),
+                                   t.stride(0));
+  }
+
+  // bfa on LibTorch's memory: the tokens are read in place (at::BFloat16 and
+  // Eigen::bfloat16 are the same 16 bits), the K kept rows land in p.tokens.
+  template <class T>
+  void prune_as(const torch::Tensor& tokens, Pruning& p) {
+    if (policy_ == "pi0") {
+      p.pruner->prune(view_of<T>(tokens), mutable_view_of<T>(p.tokens));
+    } else if (image_pos_.scalar_type() == torch::kBFloat16) {
+      p.pruner->prune(view_of<T>(tokens), mutable_view_of<T>(p.tokens),
+                      {bfa::SideArray(view_of<Eigen::bfloat16>(image_pos_),
+                                      mutable_view_of<Eigen::bfloat16>(p.pos_embed))});
+    } else {
+      p.pruner->prune(
+          view_of<T>(tokens), mutable_view_of<T>(p.tokens),
+          {bfa::SideArray(view_of<float>(image_pos_), mutable_view_of<float>(p.pos_embed))});
+    }
+  }
+
+  void prune(const torch::Tensor& tokens, Pruning& p) {
+    if (tokens.scalar_type() == torch::kBFloat16) {
+      prune_as<Eigen::bfloat16>(tokens, p);
+    } else {
+      prune_as<float>(tokens, p);
+    }
+    write_positions(p, p.pruner->selection().kept);
+  }
+
+  // pi0's position ids of the kept image tokens are their original indices (language
+  // tokens keep theirs, N + j, written once).
+  void write_positions(Pruning& p, const std::vector<Index>& kept) const {
+    if (policy_ != "pi0") return;
+    std::int64_t* pos = p.positions.data_ptr<std::int64_t>();
+    for (Index i = 0; i < p.k; ++i) pos[i] = kept[std::size_t(i)];
+  }
+
+  template <class T>
+  void gather_as(const torch::Tensor& tokens, Pruning& p) {
+    const std::vector<Index>& kept = p.selection.kept;
+    bfa::gather_rows(view_of<T>(tokens), kept.data(), p.k, mutable_view_of<T>(p.tokens));
+    if (policy_ == "rdt") {
+      if (image_pos_.scalar_type() == torch::kBFloat16) {
+        bfa::gather(bfa::SideArray(view_of<Eigen::bfloat16>(image_pos_),
+                                   mutable_view_of<Eigen::bfloat16>(p.pos_embed)),
+                    kept.data(), p.k, 0, 0);
+      } else {
+        bfa::gather(bfa::SideArray(view_of<float>(image_pos_), mutable_view_of<float>(p.pos_embed)),
+                    kept.data(), p.k, 0, 0);
+      }
+    }
+  }
+
+  void select_and_gather(const torch::Tensor& tokens, const torch::Tensor& intra,
+                         const torch::Tensor& inter, Pruning& p) {
+    p.selector->select(intra.data_ptr<float>(), inter.data_ptr<float>(), p.selection);
+    if (tokens.scalar_type() == torch::kBFloat16) {
+      gather_as<Eigen::bfloat16>(tokens, p);
+    } else {
+      gather_as<float>(tokens, p);
+    }
+    write_positions(p, p.selection.kept);
+  }
+
+  std::string policy_;
+  bool bf16_;
+  torch::jit::script::Module module_;
+  std::string heads_path_;
+  std::vector<long> depths_;
+  Index views_ = 0, grid_ = 0, n_ = 0;
+  bfa::ViewLayout layout_;
+  torch::Tensor images_, previous_images_, lang_, state_, noise_;
+  torch::Tensor full_positions_, suffix_positions_, image_pos_, buffer_;
+};
+
+// ------------------------------------------------------------------------------ options
+struct Args {
+  std::string cmd, policy = "pi0", dir, dir2, dump, out, png;
+  bool bf16 = false;
+  std::vector<int> threads{1};
+  std::vector<double> betas{bfa::kDefaultBeta};
+  int reps = 3;
+};
+
+std::vector<double> parse_list(const std::string& s) {
+  std::vector<double> v;
+  std::stringstream ss(s);
+  std::string item;
+  while (std::getline(ss, item, ',')) v.push_back(std::stod(item));
+  return v;
+}
+
+Args parse(int argc, char** argv) {
+  Args a;
+  if (argc < 2) throw std::invalid_argument("usage: policy_step check|bench|sweep [options]");
+  a.cmd = argv[1];
+  for (int i = 2; i < argc; ++i) {
+    const std::string k = argv[i];
+    auto value = [&]() -> std::string {
+      if (i + 1 >= argc) throw std::invalid_argument(k + " needs a value");
+      return argv[++i];
+    };
+    if (k == "--policy")
+      a.policy = value();
+    else if (k == "--dir")
+      a.dir = value();
+    else if (k == "--dir2")
+      a.dir2 = value();
+    else if (k == "--dump")
+      a.dump = value();
+    else if (k == "--out")
+      a.out = value();
+    else if (k == "--png")
+      a.png = value();
+    else if (k == "--bf16")
+      a.bf16 = true;
+    else if (k == "--reps")
+      a.reps = std::stoi(value());
+    else if (k == "--betas")
+      a.betas = parse_list(value());
+    else if (k == "--threads") {
+      a.threads.clear();
+      for (double t : parse_list(value())) a.threads.push_back(int(t));
+    } else {
+      throw std::invalid_argument("unknown option " + k);
+    }
+  }
+  if (a.dir.empty()) throw std::invalid_argument("--dir is required");
+  return a;
+}
+
+// ------------------------------------------------------------------------------ check
+void add_tensor(bfa::io::SafetensorsWriter& w, const std::string& name, const torch::Tensor& t) {
+  torch::Tensor f = t.to(torch::kDouble).contiguous();
+  std::vector<std::int64_t> shape(t.sizes().begin(), t.sizes().end());
+  if (t.scalar_type() == torch::kFloat || t.scalar_type() == torch::kBFloat16) {
+    torch::Tensor g = t.to(torch::kFloat).contiguous();
+    w.add_matrix(name, g.data_ptr<float>(), shape, bfa::io::Dtype::F32);
+  } else {
+    w.add_matrix(name, f.data_ptr<double>(), shape, bfa::io::Dtype::F64);
+  }
+}
+
+void add_indices(bfa::io::SafetensorsWriter& w, const std::string& name,
+                 const std::vector<Index>& v) {
+  std::vector<double> d(v.begin(), v.end());
+  w.add_matrix(name, d.data(), {std::int64_t(d.size())}, bfa::io::Dtype::F64);
+}
+
+int run_check(const Args& a) {
+  at::set_num_threads(a.threads.front());
+  Policy policy(a.policy, a.dir, a.bf16);
+  Pruning p = policy.make_pruning(a.betas.front());
+  bfa::io::SafetensorsWriter w;
+  Times t;
+  torch::Tensor previous;
+  torch::Tensor actions = policy.step(Mode::pruned, p, t);
+  if (a.policy == "rdt") previous = policy.last_tokens.narrow(0, 0, policy.num_tokens() / 2);
+  const torch::Tensor tokens = policy.last_tokens.clone();
+  const std::vector<Index> kept = p.pruner->selection().kept;
+  std::cout << a.policy << ": pruned step K=" << p.k << " of N=" << policy.num_tokens()
+            << ", bfa allocations " << t.allocations << "\n";
+  if (a.policy == "rdt") add_tensor(w, "previous", previous);
+  Times ts;
+  policy.reset_history();  // every mode sees the same two frames
+  torch::Tensor actions_scores = policy.step(Mode::scores, p, ts);
+  Times tf;
+  policy.reset_history();
+  torch::Tensor actions_full = policy.step(Mode::full, p, tf);
+  if (t.allocations > 0 || ts.allocations > 0) {
+    std::cerr << "bfa allocated in the step: " << t.allocations << " / " << ts.allocations << "\n";
+    return 1;
+  }
+  add_tensor(w, "images", policy.images());
+  add_tensor(w, "lang", policy.lang());
+  add_tensor(w, "state", policy.state());
+  add_tensor(w, "noise", policy.noise());
+  add_tensor(w, "tokens", tokens);
+  add_tensor(w, "tokens_bf16", torch::tensor({a.bf16 ? 1.0 : 0.0}, torch::kDouble));
+  add_tensor(w, "beta", torch::tensor({p.beta}, torch::kDouble));
+  add_indices(w, "kept", kept);
+  add_indices(w, "kept_scores", p.selection.kept);
+  add_tensor(w, "actions", actions);
+  add_tensor(w, "actions_scores", actions_scores);
+  add_tensor(w, "actions_full", actions_full);
+  w.write(a.dump);
+  std::cout << "wrote " << a.dump << "\n";
+  return 0;
+}
+
+// ------------------------------------------------------------------------------ bench
+double median(std::vector<double> v) {
+  if (v.empty()) return 0;
+  std::sort(v.begin(), v.end());
+  const std::size_t n = v.size();
+  return n % 2 ? v[n / 2] : 0.5 * (v[n / 2 - 1] + v[n / 2]);
+}
+
+/// Median component times of many steps.
+struct Summary {
+  std::vector<double> encode, heads, bfa, backbone, act, total;
+  long max_allocations = 0;
+  void add(const Times& t) {
+    encode.push_back(t.encode);
+    heads.push_back(t.heads);
+    bfa.push_back(t.bfa);
+    backbone.push_back(t.backbone);
+    act.push_back(t.act);
+    total.push_back(t.total());
+    max_allocations = std::max(max_allocations, t.allocations);
+  }
+  Times med() const {
+    Times t;
+    t.encode = median(encode);
+    t.heads = median(heads);
+    t.bfa = median(bfa);
+    t.backbone = median(backbone);
+    t.act = median(act);
+    t.allocations = max_allocations;
+    return t;
+  }
+};
+
+/// t(full depth) = t(d1) + (L − d1) · (t(d2) − t(d1)) / (d2 − d1), per component.
+Times compose(const Times& t1, const Times& t2, const std::vector<long>& d1,
+              const std::vector<long>& d2, const std::vector<long>& full) {
+  auto lin = [](double a, double b, long x1, long x2, long x) {
+    return a + double(x - x1) * (b - a) / double(x2 - x1);
+  };
+  Times t = t1;
+  t.encode = lin(t1.encode, t2.encode, d1[0], d2[0], full[0]);
+  t.backbone = lin(t1.backbone, t2.backbone, d1[1], d2[1], full[1]);
+  t.act = lin(t1.act, t2.act, d1[2], d2[2], full[2]);
+  return t;
+}
+
+std::vector<long> full_depth(const std::string& policy) {
+  return policy == "pi0" ? std::vector<long>{27, 18, 18} : std::vector<long>{27, 28, 28};
+}
+
+std::string depth_name(const std::vector<long>& d) {
+  std::ostringstream s;
+  s << d[0] << "/" << d[1] << "/" << d[2];
+  return s.str();
+}
+
+std::string fmt(double x, int prec = 1) {
+  std::ostringstream s;
+  s.setf(std::ios::fixed);
+  s.precision(prec);
+  s << x;
+  return s.str();
+}
+
+void row(std::ostream& o, const std::string& what, int threads, const std::string& depth,
+         const Times& f, const Times& p, const Times& s) {
+  auto comp = [&](const Times& t) {
+    return fmt(t.encode) + " | " + fmt(t.heads) + " | " + fmt(t.bfa, 2) + " | " + fmt(t.backbone) +
+           " | " + fmt(t.act) + " | **" + fmt(t.total()) + "**";
+  };
+  o << "| " << what << " | " << threads << " | " << depth << " | full | " << comp(f) << " | | |\n";
+  o << "| " << what << " | " << threads << " | " << depth << " | pruned | " << comp(p) << " | **"
+    << fmt(f.total() / p.total(), 2) << "x** | " << fmt(100.0 * p.bfa / p.total(), 2) << "% |\n";
+  o << "| " << what << " | " << threads << " | " << depth << " | scores | " << comp(s) << " | "
+    << fmt(f.total() / s.total(), 2) << "x | " << fmt(100.0 * s.bfa / s.total(), 2) << "% |\n";
+}
+
+int run_bench(const Args& a) {
+  std::vector<std::unique_ptr<Policy>> policies;
+  policies.push_back(std::make_unique<Policy>(a.policy, a.dir, a.bf16));
+  if (!a.dir2.empty()) policies.push_back(std::make_unique<Policy>(a.policy, a.dir2, a.bf16));
+  std::vector<Pruning> prunings;
+  for (auto& pol : policies) prunings.push_back(pol->make_pruning(a.betas.front()));
+  const Mode modes[] = {Mode::full, Mode::pruned, Mode::scores};
+  // summaries[policy][threads][mode]
+  std::map<std::tuple<std::size_t, int, int>, Summary> sums;
+  for (int rep = -1; rep < a.reps; ++rep) {  // rep -1: warm-up, not recorded
+    for (int th : a.threads) {
+      at::set_num_threads(th);
+      for (std::size_t i = 0; i < policies.size(); ++i) {
+        for (Mode m : modes) {
+          Times t;
+          policies[i]->step(m, prunings[i], t);
+          if (rep >= 0) sums[{i, th, int(m)}].add(t);
+          std::cerr << "rep " << rep << " threads " << th << " depth "
+                    << depth_name(policies[i]->depths()) << " " << mode_name(m) << ": "
+                    << fmt(t.total()) << " ms (bfa " << fmt(t.bfa, 2) << " ms, " << t.allocations
+                    << " allocations)\n";
+        }
+      }
+    }
+  }
+  std::ostringstream o;
+  const Index k = prunings.front().k, n = policies.front()->num_tokens();
+  o << "\n"
+    << a.policy << ": N=" << n << " image tokens, K=" << k << " kept (beta "
+    << prunings.front().beta << "), encoder output " << (a.bf16 ? "bf16" : "module dtype")
+    << ", medians of " << a.reps << " interleaved steps (ms)\n\n";
+  o << "| policy | threads | depth enc/backbone/expert | mode | encode | heads (TorchScript) | "
+       "bfa | backbone prefix/condition | actions | step | full/this | bfa share |\n";
+  o << "|---|---|---|---|---|---|---|---|---|---|---|---|\n";
+  long allocs = 0;
+  for (int th : a.threads) {
+    std::vector<Times> meds;
+    for (std::size_t i = 0; i < policies.size(); ++i) {
+      const Times f = sums[{i, th, 0}].med(), p = sums[{i, th, 1}].med(),
+                  s = sums[{i, th, 2}].med();
+      allocs = std::max({allocs, p.allocations, s.allocations});
+      row(o, a.policy + " measured", th, depth_name(policies[i]->depths()), f, p, s);
+      meds.insert(meds.end(), {f, p, s});
+    }
+    if (policies.size() == 2) {
+      const auto& d1 = policies[0]->depths();
+      const auto& d2 = policies[1]->depths();
+      const auto full = full_depth(a.policy);
+      row(o, a.policy + " **composed**", th, depth_name(full) + " (composed)",
+          compose(meds[0], meds[3], d1, d2, full), compose(meds[1], meds[4], d1, d2, full),
+          compose(meds[2], meds[5], d1, d2, full));
+    }
+  }
+  o << "\nheap allocations inside bfa's part of a step (max over steps): " << allocs << "\n";
+  std::cout << o.str();
+  if (!a.out.empty()) std::ofstream(a.out, std::ios::app) << o.str();
+  return 0;
+}
+
+// ------------------------------------------------------------------------------ sweep
+/// The paper's prune-ratio curve: step time (composed at full depth from two depths)
+/// and the quality benchmark's recall for each β.
+void draw_curve(const std::string& path, const std::string& title, const std::vector<double>& betas,
+                const std::vector<double>& ms, const std::vector<double>& recall, double full_ms) {
+  const int W = 720, H = 460, left = 70, right = 70, top = 40, bottom = 100;
+  bfa::viz::Image img(W, H, bfa::viz::kWhite);
+  const bfa::viz::Rgb axis{60, 60, 60}, blue{31, 119, 180}, orange{230, 120, 20},
+      grey{170, 170, 170};
+  const int pw = W - left - right, ph = H - top - bottom;
+  bfa::viz::fill_rect(img, {left, top + ph, pw, 1}, axis);
+  bfa::viz::fill_rect(img, {left, top, 1, ph}, axis);
+  bfa::viz::fill_rect(img, {left + pw, top, 1, ph}, axis);
+  const double tmax = std::max(full_ms, *std::max_element(ms.begin(), ms.end())) * 1.1;
+  auto X = [&](double b) { return left + int(b / 0.8 * pw); };
+  auto Yt = [&](double t) { return top + ph - int(t / tmax * ph); };
+  auto Yr = [&](double r) { return top + ph - int(r * ph); };
+  auto line = [&](int x0, int y0, int x1, int y1, bfa::viz::Rgb c) {
+    const int n = std::max(std::abs(x1 - x0), std::abs(y1 - y0)) + 1;
+    for (int i = 0; i <= n; ++i) {
+      const int x = x0 + (x1 - x0) * i / n, y = y0 + (y1 - y0) * i / n;
+      bfa::viz::fill_rect(img, {x - 1, y - 1, 3, 3}, c);
+    }
+  };
+  for (int i = 0; i <= 4; ++i) {  // grid and tick labels
+    const int y = top + ph - ph * i / 4;
+    bfa::viz::fill_rect(img, {left, y, pw, 1}, bfa::viz::Rgb{230, 230, 230});
+    bfa::viz::draw_text(img, 5, y - 4, fmt(tmax / 1000.0 * i / 4, 1) + "s", blue);
+    bfa::viz::draw_text(img, left + pw + 6, y - 4, fmt(i * 25.0, 0) + "%", orange);
+  }
+  for (double b : betas) {
+    bfa::viz::draw_text(img, X(b) - 8, top + ph + 8, fmt(b, 1), axis);
+  }
+  for (int x = left; x < left + pw; x += 8)  // the unpruned step, dashed
+    bfa::viz::fill_rect(img, {x, Yt(full_ms), 4, 1}, grey);
+  for (std::size_t i = 0; i + 1 < betas.size(); ++i) {
+    line(X(betas[i]), Yt(ms[i]), X(betas[i + 1]), Yt(ms[i + 1]), blue);
+    line(X(betas[i]), Yr(recall[i]), X(betas[i + 1]), Yr(recall[i + 1]), orange);
+  }
+  bfa::viz::draw_text(img, left, 12, title, axis, 1);
+  bfa::viz::draw_text(img, left + pw / 2 - 60, top + ph + 24, "global drop ratio beta", axis);
+  bfa::viz::draw_text(img, left, H - 40, "blue, left axis: step time (full depth, composed)", blue);
+  bfa::viz::draw_text(img, left, H - 28, "orange, right axis: recall of task-relevant tokens",
+                      orange);
+  bfa::viz::draw_text(img, left, H - 16, "grey dashes: the unpruned step", grey);
+  bfa::viz::write_png(path, img);
+}
+
+int run_sweep(const Args& a) {
+  BFA_CHECK(!a.dir2.empty(), "sweep needs --dir2 (a second depth to compose from)");
+  Policy p1(a.policy, a.dir, a.bf16), p2(a.policy, a.dir2, a.bf16);
+  std::vector<Pruning> r1, r2;
+  for (double b : a.betas) {
+    r1.push_back(p1.make_pruning(b));
+    r2.push_back(p2.make_pruning(b));
+  }
+  at::set_num_threads(a.threads.front());
+  std::vector<Summary> s1(a.betas.size()), s2(a.betas.size());
+  Summary f1, f2;
+  for (int rep = -1; rep < a.reps; ++rep) {
+    for (std::size_t i = 0; i < a.betas.size(); ++i) {
+      Times t;
+      p1.step(Mode::pruned, r1[i], t);
+      if (rep >= 0) s1[i].add(t);
+      p2.step(Mode::pruned, r2[i], t);
+      if (rep >= 0) s2[i].add(t);
+      std::cerr << "rep " << rep << " beta " << a.betas[i] << " K=" << r1[i].k << "\n";
+    }
+    Times t;
+    p1.step(Mode::full, r1[0], t);
+    if (rep >= 0) f1.add(t);
+    p2.step(Mode::full, r2[0], t);
+    if (rep >= 0) f2.add(t);
+  }
+  const auto full = full_depth(a.policy);
+  const double full_ms = compose(f1.med(), f2.med(), p1.depths(), p2.depths(), full).total();
+  std::vector<double> ms, recall;
+  std::ostringstream o;
+  o << "\n"
+    << a.policy << " prune-ratio curve, " << a.threads.front()
+    << " thread(s), step composed at full depth " << depth_name(full)
+    << "; recall: the quality benchmark (bfa::run_quality, strategy bfapp) at the same beta\n\n";
+  o << "| beta | K | step ms (composed) | speedup vs full | bfa ms | recall | camera share |\n";
+  o << "|---|---|---|---|---|---|---|\n";
+  for (std::size_t i = 0; i < a.betas.size(); ++i) {
+    const Times c = compose(s1[i].med(), s2[i].med(), p1.depths(), p2.depths(), full);
+    bfa::QualityOptions q;
+    q.selection.beta = a.betas[i];
+    q.strategies = {"bfapp"};
+    const bfa::QualityReport rep = bfa::run_quality(q);
+    ms.push_back(c.total());
+    recall.push_back(rep.rows.front().recall);
+    o << "| " << fmt(a.betas[i], 1) << " | " << r1[i].k << " | " << fmt(c.total(), 0) << " | "
+      << fmt(full_ms / c.total(), 2) << "x | " << fmt(c.bfa, 2) << " | "
+      << fmt(rep.rows.front().recall, 3) << " | " << fmt(rep.rows.front().camera_share, 3)
+      << " |\n";
+  }
+  o << "\nfull (unpruned) step, composed: " << fmt(full_ms, 0) << " ms\n";
+  std::cout << o.str();
+  if (!a.out.empty()) std::ofstream(a.out, std::ios::app) << o.str();
+  if (!a.png.empty()) {
+    draw_curve(a.png, a.policy + ": step time and recall vs the global drop ratio beta", a.betas,
+               ms, recall, full_ms);
+    std::cout << "wrote " << a.png << "\n";
+  }
+  return 0;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  try {
+    const Args a = parse(argc, argv);
+    // Plain interpretation of the graphs, as the Python reference runs them: no
+    // profiling runs, no re-specialisation when K differs from N.
+    torch::jit::setGraphExecutorOptimize(false);
+    if (a.cmd == "check") return run_check(a);
+    if (a.cmd == "bench") return run_bench(a);
+    if (a.cmd == "sweep") return run_sweep(a);
+    std::cerr << "unknown command " << a.cmd << " (check, bench or sweep)\n";
+    return 2;
+  } catch (const std::invalid_argument& e) {
+    std::cerr << "policy_step: " << e.what() << "\n";
+    return 2;
+  } catch (const std::exception& e) {
+    std::cerr << "policy_step: " << e.what() << "\n";
+    return 1;
+  }
+}
