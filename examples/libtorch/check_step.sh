@@ -1,6 +1,7 @@
 #!/bin/sh
-# The CI check of the LibTorch example: writes small-depth policies (real token shapes and
-# attention widths, MLP hidden widths / 16 so the step runs in seconds), runs the C++
+# The CI check of the LibTorch example: writes small-depth policies (the real token shapes
+# bfa sees: N x 1152 encoder output, K, RDT's N-row position embeddings; encoder MLP and
+# backbone widths / 16 so the step runs in seconds), runs the C++
 # step (f32 and bf16 encoder outputs, both policies) and checks it against the Python
 # reference (make_policies.py check).
 # usage: check_step.sh POLICY_STEP_EXE WORK_DIR
@@ -10,8 +11,8 @@ work=$2
 py=${Python3_EXECUTABLE:-/usr/bin/python3}
 here=$(cd "$(dirname "$0")" && pwd)
 mkdir -p "$work"
-"$py" "$here/make_policies.py" write --policy pi0 --out "$work" --mlp-scale 16
-"$py" "$here/make_policies.py" write --policy rdt --out "$work" --mlp-scale 16 --backbone-layers 2
+"$py" "$here/make_policies.py" write --policy pi0 --out "$work" --mlp-scale 16 --narrow 16
+"$py" "$here/make_policies.py" write --policy rdt --out "$work" --mlp-scale 16 --narrow 16 --backbone-layers 2
 for policy in pi0 rdt; do
   for dtype in f32 bf16; do
     [ "$policy/$dtype" = rdt/f32 ] && continue  # the f32 path is pi0's; RDT checks bf16 + side array

@@ -95,7 +95,10 @@ def rope(x: Tensor, pos: Tensor) -> Tensor:
 
 
 def attend(q: Tensor, k: Tensor, v: Tensor) -> Tensor:
-    """softmax(q kᵀ / sqrt(d)) v; q [H, T, d], k and v [1 or H, S, d]; softmax in f32."""
+    """softmax(q kᵀ / sqrt(d)) v; q [H, T, d], k and v [1 or H, S, d]; softmax in f32.
+    Operands are made head-major contiguous first: LibTorch 1.13's CPU bf16 batched matmul
+    on a strided (permuted) operand is ~20x slower than on a contiguous one."""
+    q, k, v = q.contiguous(), k.contiguous(), v.contiguous()
     s = torch.matmul(q, k.transpose(-1, -2)) * (1.0 / math.sqrt(q.shape[-1]))
     p = torch.softmax(s.float(), dim=-1).to(q.dtype)
     return torch.matmul(p, v)
@@ -285,8 +288,10 @@ class DitBlock(nn.Module):
         self.fc2 = nn.Linear(mlp, width)
 
     def kv(self, cond: Tensor) -> Tensor:
-        """The condition's K/V [2, S, width] (the part a runtime can cache per step)."""
-        return self.ckv(cond).view(cond.shape[0], 2, -1).transpose(0, 1)
+        """The condition's K/V [2, heads, S, d], head-major and contiguous (what a runtime
+        caches for the whole control step)."""
+        s = cond.shape[0]
+        return self.ckv(cond).view(s, 2, self.heads, -1).permute(1, 2, 0, 3).contiguous()
 
     def forward(self, x: Tensor, kv: Tensor) -> Tensor:
         t, w = x.shape
@@ -294,10 +299,7 @@ class DitBlock(nn.Module):
         qkv = self.qkv(self.norm1(x)).view(t, 3, self.heads, d).permute(1, 2, 0, 3)
         x = x + self.proj(attend(qkv[0], qkv[1], qkv[2]).transpose(0, 1).reshape(t, w))
         q = self.cq(self.norm2(x)).view(t, self.heads, d).transpose(0, 1)
-        s = kv.shape[1]
-        k = kv[0].view(s, self.heads, d).transpose(0, 1)
-        v = kv[1].view(s, self.heads, d).transpose(0, 1)
-        x = x + self.cproj(attend(q, k, v).transpose(0, 1).reshape(t, w))
+        x = x + self.cproj(attend(q, kv[0], kv[1]).transpose(0, 1).reshape(t, w))
         return x + self.fc2(F.gelu(self.fc1(self.norm3(x)), approximate="tanh"))
 
 
@@ -358,7 +360,8 @@ class Rdt(nn.Module):
             else:
                 txt.append(blk.kv(lc))
         if len(img) == 0:
-            img.append(torch.zeros(2, 1, self.width, dtype=w.dtype))
+            img.append(torch.zeros(2, self.blocks[0].heads, 1, self.width // self.blocks[0].heads,
+                                   dtype=w.dtype))
         return torch.stack(img), torch.stack(txt)
 
     @torch.jit.export
@@ -437,6 +440,10 @@ def heads_state(heads: TorchHeads):
 # ----------------------------------------------------------------------------- write
 def cmd_write(a):
     OPTS.update(tie=a.tie, mlp_scale=a.mlp_scale)
+    if a.narrow > 1:  # backbone widths / n (the encoder's 1152 stays: it is what bfa reads)
+        for key in ("width", "head_dim", "expert_width"):
+            PI0[key] //= a.narrow
+        RDT["width"] //= a.narrow
     torch.manual_seed(a.seed)
     dtype = {"f32": torch.float32, "bf16": torch.bfloat16}[a.dtype]
     if a.policy == "pi0":
@@ -458,7 +465,7 @@ def cmd_write(a):
                       {"activation": "gelu"})
     print(f"wrote {a.out}/{a.policy}.pt ({a.dtype}; encoder {a.enc_layers}, backbone "
           f"{a.backbone_layers}, expert {a.expert_layers} layers{', tied' if a.tie else ''}, "
-          f"MLP widths / {a.mlp_scale}) and the heads")
+          f"MLP widths / {a.mlp_scale}, backbone widths / {a.narrow}) and the heads")
 
 
 # ----------------------------------------------------------------------------- check
@@ -605,7 +612,10 @@ def main():
                    help="one weight set per layer stack (full-depth compute, one layer's memory)")
     w.add_argument("--mlp-scale", type=int, default=1,
                    help="divide every MLP hidden width by this (the CI test: token shapes "
-                        "and attention widths stay real, the step runs in seconds)"),
+                        "and attention widths stay real, the step runs in seconds)")
+    w.add_argument("--narrow", type=int, default=1,
+                   help="divide the backbones' widths by this (the CI test; the encoder's "
+                        "token width 1152 stays)")
     c = sub.add_parser("check")
     c.add_argument("--policy", choices=["pi0", "rdt"], required=True)
     c.add_argument("--dir", required=True)

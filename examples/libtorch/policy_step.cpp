@@ -68,7 +68,6 @@ long count_allocations(F&& f) {
 constexpr Index kWidth = 1152;
 constexpr Index kPi0Lang = 48, kPi0Actions = 50, kPi0ActionDim = 32, kPi0Vocab = 1024;
 constexpr Index kRdtLang = 32, kRdtLangDim = 4096, kRdtActions = 64, kRdtActionDim = 128;
-constexpr Index kRdtPosWidth = 2048;
 
 enum class Mode { full, pruned, scores };
 const char* mode_name(Mode m) {
@@ -129,9 +128,8 @@ class Policy {
       state_ = torch::randn({kRdtActionDim});
       noise_ = torch::randn({kRdtActions, kRdtActionDim});
       image_pos_ = module_.attr("image_pos").toTensor().detach().contiguous();
-      BFA_CHECK(image_pos_.size(0) == n_ && image_pos_.size(1) == kRdtPosWidth, "image_pos is ",
-                image_pos_.size(0), " x ", image_pos_.size(1), " but must be ", n_, " x ",
-                kRdtPosWidth);
+      BFA_CHECK(image_pos_.dim() == 2 && image_pos_.size(0) == n_, "image_pos has ",
+                image_pos_.size(0), " rows but the layout has N=", n_, " tokens");
       // The runtime's token buffer: previous frame (3 views), then the current one.
       buffer_ = torch::empty({n_, kWidth}, torch::TensorOptions().dtype(token_dtype()));
       reset_history();
@@ -173,7 +171,7 @@ class Policy {
     if (policy_ == "pi0") {
       p.positions = torch::arange(n_ - p.k, n_ + kPi0Lang, torch::kLong);  // tail: language
     } else {
-      p.pos_embed = torch::empty({p.k, kRdtPosWidth}, image_pos_.options());
+      p.pos_embed = torch::empty({p.k, image_pos_.size(1)}, image_pos_.options());
     }
     return p;
   }
@@ -553,7 +551,9 @@ int run_bench(const Args& a) {
   o << "\n"
     << a.policy << ": N=" << n << " image tokens, K=" << k << " kept (beta "
     << prunings.front().beta << "), encoder output " << (a.bf16 ? "bf16" : "module dtype")
-    << ", medians of " << a.reps << " interleaved steps (ms)\n\n";
+    << ", medians of " << a.reps
+    << " interleaved steps (ms); composed rows: per-layer cost = "
+       "difference of the two depths, the encoder's median pooled over the three modes\n\n";
   o << "| policy | threads | depth enc/backbone/expert | mode | encode | heads (TorchScript) | "
        "bfa | backbone prefix/condition | actions | step | full/this | bfa share |\n";
   o << "|---|---|---|---|---|---|---|---|---|---|---|---|\n";
@@ -561,10 +561,18 @@ int run_bench(const Args& a) {
   for (int th : a.threads) {
     std::vector<Times> meds;
     for (std::size_t i = 0; i < policies.size(); ++i) {
-      const Times f = sums[{i, th, 0}].med(), p = sums[{i, th, 1}].med(),
-                  s = sums[{i, th, 2}].med();
+      Times f = sums[{i, th, 0}].med(), p = sums[{i, th, 1}].med(), s = sums[{i, th, 2}].med();
       allocs = std::max({allocs, p.allocations, s.allocations});
       row(o, a.policy + " measured", th, depth_name(policies[i]->depths()), f, p, s);
+      // The encoder does the same work in every mode: the composition uses the median
+      // of all its samples, so that its noise (multiplied by the layer count) does not
+      // masquerade as a difference between the modes.
+      std::vector<double> enc;
+      for (int m = 0; m < 3; ++m) {
+        const auto& e = sums[{i, th, m}].encode;
+        enc.insert(enc.end(), e.begin(), e.end());
+      }
+      f.encode = p.encode = s.encode = median(enc);
       meds.insert(meds.end(), {f, p, s});
     }
     if (policies.size() == 2) {
@@ -657,17 +665,30 @@ int run_sweep(const Args& a) {
     if (rep >= 0) f2.add(t);
   }
   const auto full = full_depth(a.policy);
-  const double full_ms = compose(f1.med(), f2.med(), p1.depths(), p2.depths(), full).total();
+  // The encoder's work is the same at every beta: one median over all its samples.
+  auto pooled = [](const std::vector<Summary>& s, const Summary& f) {
+    std::vector<double> e = f.encode;
+    for (const Summary& x : s) e.insert(e.end(), x.encode.begin(), x.encode.end());
+    return median(e);
+  };
+  const double e1 = pooled(s1, f1), e2 = pooled(s2, f2);
+  auto composed = [&](Times t1, Times t2) {
+    t1.encode = e1;
+    t2.encode = e2;
+    return compose(t1, t2, p1.depths(), p2.depths(), full);
+  };
+  const double full_ms = composed(f1.med(), f2.med()).total();
   std::vector<double> ms, recall;
   std::ostringstream o;
   o << "\n"
-    << a.policy << " prune-ratio curve, " << a.threads.front()
-    << " thread(s), step composed at full depth " << depth_name(full)
+    << a.policy << " prune-ratio curve, " << a.threads.front() << " thread(s), " << a.reps
+    << " round(s), step composed at full depth " << depth_name(full)
+    << " (the encoder's median pooled over all steps)"
     << "; recall: the quality benchmark (bfa::run_quality, strategy bfapp) at the same beta\n\n";
   o << "| beta | K | step ms (composed) | speedup vs full | bfa ms | recall | camera share |\n";
   o << "|---|---|---|---|---|---|---|\n";
   for (std::size_t i = 0; i < a.betas.size(); ++i) {
-    const Times c = compose(s1[i].med(), s2[i].med(), p1.depths(), p2.depths(), full);
+    const Times c = composed(s1[i].med(), s2[i].med());
     bfa::QualityOptions q;
     q.selection.beta = a.betas[i];
     q.strategies = {"bfapp"};
