@@ -39,6 +39,7 @@ add_library(bfa
   src/train.cpp
   src/annotate.cpp
   src/viz.cpp
+  src/io/file.cpp
   src/io/safetensors.cpp
   src/io/tokens.cpp
   src/io/weights.cpp

@@ -1,5 +1,7 @@
 #include "bfa/annotate.hpp"
 
+#include "bfa/io/file.hpp"
+
 #include <algorithm>
 #include <charconv>
 #include <cmath>
@@ -265,10 +267,11 @@ class LineReader {
   Index line_no_ = 0;
 };
 
-std::ifstream open_for_reading(const std::string& path, const char* what) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) detail::fail<IoError>(detail::concat("cannot open ", what, " '", path, "'"));
-  return in;
+// The whole file, read without blocking on a FIFO and without a mapping (io/file.hpp);
+// the parsers then read it from memory.
+std::istringstream open_for_reading(const std::string& path, const char* what) {
+  const std::vector<std::uint8_t> bytes = io::read_regular_file(path, what);
+  return std::istringstream(std::string(bytes.begin(), bytes.end()));
 }
 
 }  // namespace
@@ -681,7 +684,7 @@ PhaseTable parse_phase_intervals(const std::string& text, const std::string& sou
 }
 
 PhaseTable load_phase_intervals(const std::string& path) {
-  std::ifstream in = open_for_reading(path, "phase file");
+  std::istringstream in = open_for_reading(path, "phase file");
   return read_phase_intervals(in, path);
 }
 
@@ -699,11 +702,7 @@ std::string format_phase_intervals(const PhaseTable& table) {
 }
 
 void save_phase_intervals(const std::string& path, const PhaseTable& table) {
-  std::ofstream out(path, std::ios::binary | std::ios::trunc);
-  if (!out) detail::fail<IoError>(detail::concat("cannot open '", path, "' for writing"));
-  write_phase_intervals(out, table);
-  out.flush();
-  if (!out) detail::fail<IoError>(detail::concat("writing '", path, "' failed"));
+  io::write_file_atomically(path, format_phase_intervals(table));
 }
 
 // ------------------------------------------------------------------------------------
@@ -755,7 +754,7 @@ BoxTable parse_boxes(const std::string& text, const std::string& source) {
 }
 
 BoxTable load_boxes(const std::string& path) {
-  std::ifstream in = open_for_reading(path, "box file");
+  std::istringstream in = open_for_reading(path, "box file");
   return read_boxes(in, path);
 }
 

@@ -1,5 +1,7 @@
 #include "bfa/viz.hpp"
 
+#include "bfa/io/file.hpp"
+
 #include <png.h>
 
 #include <algorithm>
@@ -398,11 +400,6 @@ Image fit_to(const Image& image, int width, int height) {
 // ---------------------------------------------------------------------------------------
 // Files
 
-struct FileCloser {
-  void operator()(std::FILE* f) const noexcept { std::fclose(f); }
-};
-using File = std::unique_ptr<std::FILE, FileCloser>;
-
 // Refuses files far larger than any PNG of kMaxImagePixels could be, before reading them.
 constexpr std::size_t kMaxPngFileBytes = std::size_t{1} << 30;
 
@@ -457,18 +454,7 @@ std::vector<std::uint8_t> encode_png(const Image& image) {
 }
 
 void write_png(const std::string& path, const Image& image) {
-  const std::vector<std::uint8_t> bytes = encode_png(image);
-  File file(std::fopen(path.c_str(), "wb"));
-  if (!file)
-    detail::fail<IoError>(
-        detail::concat("cannot open '", path, "' for writing: ", std::strerror(errno)));
-  const bool written = std::fwrite(bytes.data(), 1, bytes.size(), file.get()) == bytes.size() &&
-                       std::fflush(file.get()) == 0;
-  const int error = errno;
-  const bool closed = std::fclose(file.release()) == 0;
-  if (!written || !closed)
-    detail::fail<IoError>(
-        detail::concat("cannot write '", path, "': ", std::strerror(written ? errno : error)));
+  io::write_file_atomically(path, encode_png(image));
 }
 
 Image decode_png(const std::uint8_t* data, std::size_t size, const std::string& name) {
@@ -506,23 +492,9 @@ Image decode_png(const std::uint8_t* data, std::size_t size, const std::string& 
 }
 
 Image read_png(const std::string& path) {
-  File file(std::fopen(path.c_str(), "rb"));
-  if (!file)
-    detail::fail<IoError>(
-        detail::concat("cannot open '", path, "' for reading: ", std::strerror(errno)));
-  std::vector<std::uint8_t> bytes;
-  std::uint8_t chunk[1 << 16];
-  for (;;) {
-    const std::size_t n = std::fread(chunk, 1, sizeof chunk, file.get());
-    bytes.insert(bytes.end(), chunk, chunk + n);
-    if (bytes.size() > kMaxPngFileBytes)
-      detail::fail<FormatError>(detail::concat(path, ": larger than ", kMaxPngFileBytes,
-                                               " bytes, too large for a PNG of at most ",
-                                               kMaxImagePixels, " pixels"));
-    if (n < sizeof chunk) break;
-  }
-  if (std::ferror(file.get()))
-    detail::fail<IoError>(detail::concat("cannot read '", path, "': ", std::strerror(errno)));
+  // Refused before reading: a FIFO or device (no blocking), and a file too large for a
+  // PNG of at most kMaxImagePixels.
+  const std::vector<std::uint8_t> bytes = io::read_regular_file(path, "PNG file", kMaxPngFileBytes);
   return decode_png(bytes.data(), bytes.size(), path);
 }
 

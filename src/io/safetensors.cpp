@@ -9,10 +9,7 @@
 
 #include "bfa/io/safetensors.hpp"
 
-#include <fcntl.h>
-#include <sys/mman.h>
-#include <sys/stat.h>
-#include <unistd.h>
+#include "bfa/io/file.hpp"
 
 #include <Eigen/Core>
 #include <algorithm>
@@ -48,10 +45,6 @@ constexpr std::uint64_t kInt64Max =
 template <class... Args>
 [[noreturn]] void refuse(const std::string& file, Args&&... args) {
   bfa::detail::fail<FormatError>(bfa::detail::concat(file, ": ", std::forward<Args>(args)...));
-}
-
-std::string errno_text(int err) {
-  return std::error_code(err, std::generic_category()).message();
 }
 
 std::optional<Dtype> readable_dtype(std::string_view s) {
@@ -602,12 +595,6 @@ void store_element(std::uint8_t* p, Dtype dtype, Scalar value) noexcept {
   }
 }
 
-/// Closes a file descriptor on scope exit.
-struct FdCloser {
-  int fd;
-  ~FdCloser() { ::close(fd); }
-};
-
 }  // namespace
 
 // --- dtypes ---------------------------------------------------------------------------
@@ -672,21 +659,13 @@ void TensorView::convert(double* out) const {
 
 /// The bytes of a file: a read-only private mapping, or an owned buffer.
 struct SafetensorsFile::Storage {
-  std::vector<std::uint8_t> owned;
-  void* map = nullptr;
-  std::size_t map_size = 0;
-
-  Storage() = default;
-  Storage(const Storage&) = delete;
-  Storage& operator=(const Storage&) = delete;
-  ~Storage() {
-    if (map != nullptr) ::munmap(map, map_size);
-  }
+  std::vector<std::uint8_t> owned;  ///< from_memory
+  FileBuffer file;                  ///< load
 
   const std::uint8_t* data() const noexcept {
-    return map != nullptr ? static_cast<const std::uint8_t*>(map) : owned.data();
+    return file.data() != nullptr ? file.data() : owned.data();
   }
-  std::size_t size() const noexcept { return map != nullptr ? map_size : owned.size(); }
+  std::size_t size() const noexcept { return file.data() != nullptr ? file.size() : owned.size(); }
 };
 
 SafetensorsFile::SafetensorsFile(std::unique_ptr<Storage> storage, std::string name,
@@ -705,29 +684,12 @@ SafetensorsFile& SafetensorsFile::operator=(SafetensorsFile&&) noexcept = defaul
 SafetensorsFile::~SafetensorsFile() = default;
 
 SafetensorsFile SafetensorsFile::load(const std::string& path, const LoadOptions& options) {
-  const int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
-  if (fd < 0)
-    bfa::detail::fail<IoError>(bfa::detail::concat(path, ": cannot open: ", errno_text(errno)));
-  const FdCloser closer{fd};
-  struct stat st {};
-  if (::fstat(fd, &st) != 0) {
-    bfa::detail::fail<IoError>(bfa::detail::concat(path, ": cannot stat: ", errno_text(errno)));
-  }
-  if (!S_ISREG(st.st_mode))
-    bfa::detail::fail<IoError>(bfa::detail::concat(path, ": not a regular file"));
-
+  // The bytes are copied into memory (not mapped), so a file truncated or rewritten by
+  // another process while it is in use cannot fault a later read (SIGBUS); a FIFO or
+  // device is refused without blocking (read_regular_file). docs/reliability.md has the
+  // cost measured against the former mapping.
   auto storage = std::make_unique<Storage>();
-  const auto size = static_cast<std::size_t>(st.st_size);
-  // mmap refuses a zero length; an empty file is then refused by validation as too short.
-  if (size > 0) {
-    void* p = ::mmap(nullptr, size, PROT_READ, MAP_PRIVATE, fd, 0);
-    if (p == MAP_FAILED) {
-      bfa::detail::fail<IoError>(
-          bfa::detail::concat(path, ": cannot map ", size, " bytes: ", errno_text(errno)));
-    }
-    storage->map = p;
-    storage->map_size = size;
-  }
+  storage->file = FileBuffer::read(path, "safetensors file");
   return SafetensorsFile(std::move(storage), path, options);
 }
 
@@ -857,19 +819,7 @@ std::vector<std::uint8_t> SafetensorsWriter::to_bytes() const {
 }
 
 void SafetensorsWriter::write(const std::string& path) const {
-  const std::vector<std::uint8_t> bytes = to_bytes();
-  std::FILE* f = std::fopen(path.c_str(), "wb");
-  if (f == nullptr) {
-    bfa::detail::fail<IoError>(bfa::detail::concat(path, ": cannot create: ", errno_text(errno)));
-  }
-  bool ok = std::fwrite(bytes.data(), 1, bytes.size(), f) == bytes.size();
-  int err = ok ? 0 : errno;
-  if (std::fflush(f) != 0 && ok) ok = false, err = errno;
-  if (std::fclose(f) != 0 && ok) ok = false, err = errno;
-  if (!ok) {
-    std::remove(path.c_str());
-    bfa::detail::fail<IoError>(bfa::detail::concat(path, ": write failed: ", errno_text(err)));
-  }
+  write_file_atomically(path, to_bytes());
 }
 
 }  // namespace bfa::io

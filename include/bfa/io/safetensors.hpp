@@ -1,6 +1,6 @@
 #pragma once
 /// @file io/safetensors.hpp
-/// Validated safetensors reader (memory-mapped) and writer (SPEC §9).
+/// Validated safetensors reader and writer (SPEC §9).
 ///
 /// A safetensors file is an 8-byte little-endian header length N, N bytes of UTF-8 JSON
 /// describing every tensor (dtype, shape, byte range in the data section), then the raw
@@ -105,19 +105,21 @@ class TensorView {
   std::string name_;
 };
 
-/// A validated safetensors file: its tensor table, its metadata, and the bytes, either
-/// memory-mapped (`load`) or owned (`from_memory`).
+/// A validated safetensors file: its tensor table, its metadata, and its bytes, read
+/// into memory (`load`) or handed over (`from_memory`).
 ///
 /// Every rule of SPEC §9 is checked before the object exists; a violation is a
 /// `bfa::FormatError` whose message starts with the file's name and states the rule.
 /// @note Thread safety: immutable after construction; concurrent reads are safe.
 class SafetensorsFile {
  public:
-  /// Maps `path` read-only and validates it.
-  /// @throws IoError when the file cannot be opened, is not a regular file, or cannot be
-  ///         mapped; FormatError when it breaks the format.
-  /// @note The mapping is shared with the file system: a file truncated by another
-  ///       process while it is mapped makes later reads fault (SIGBUS), as with any mmap.
+  /// Reads `path` into memory and validates it.
+  /// @throws IoError when the file cannot be opened, is not a regular file (a FIFO or a
+  ///         device is refused without blocking), or changes size while it is read;
+  ///         FormatError when it breaks the format.
+  /// @note The bytes are a private copy: another process truncating or rewriting the
+  ///       file afterwards changes nothing here (no mapping, no SIGBUS). The cost is one
+  ///       copy of the file (docs/reliability.md).
   static SafetensorsFile load(const std::string& path, const LoadOptions& options = {});
 
   /// Validates an in-memory image of a file and keeps the bytes.
@@ -224,9 +226,10 @@ class SafetensorsWriter {
   /// The complete file image.
   std::vector<std::uint8_t> to_bytes() const;
 
-  /// Writes `to_bytes()` to `path` (replacing it).
-  /// @throws IoError when the file cannot be created or written; a partial file is
-  ///         removed.
+  /// Writes `to_bytes()` to `path`, atomically (io::write_file_atomically): readers see
+  ///         the previous file or the new one, never a partial one.
+  /// @throws IoError when the file cannot be written; the previous file is then
+  ///         unchanged and no temporary file is left.
   void write(const std::string& path) const;
 
  private:
