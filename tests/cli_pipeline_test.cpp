@@ -6,6 +6,7 @@
 
 #include <cmath>
 #include <fstream>
+#include <iterator>
 #include <nlohmann/json.hpp>
 #include <random>
 #include <set>
@@ -689,6 +690,51 @@ TEST(CliPipelineErrors, AreOneLineWithExitTwoForUsageAndOneOtherwise) {
                         "give --tokens, or --features with --episode and --frame");
   expect_one_line_error(bfa_cli("viz heatmap --weights w --tokens t --features f --output o.png"),
                         2, "excludes");
+}
+
+// Issue 16: train refuses an output it cannot write, or that is one of its inputs, before
+// the epochs; a learning rate that makes training diverge writes nothing and exits 1;
+// annotate refuses to write over its box file; a non-UTF-8 output name still gives JSON.
+TEST(CliPipelineErrors, OutputsAreCheckedBeforeTheWorkAndDivergedHeadsAreNotWritten) {
+  const ViewLayout layout = ViewLayout::uniform(3, 4, 4);
+  std::vector<EpisodeLabels> labels = make_task_labels(layout, 2, 5, 9);
+  const std::string lp = tmp("pipe_out_labels.safetensors");
+  const std::string fp = tmp("pipe_out_features.safetensors");
+  write_labels(lp, layout, labels);
+  write_features(fp, layout, make_features(layout, labels, 8, 1));
+  const auto bytes_of = [](const std::string& p) {
+    std::ifstream in(p, std::ios::binary);
+    return std::string(std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>());
+  };
+  const std::string features_before = bytes_of(fp);
+  CliRun r = bfa_cli("train --features " + fp + " --labels " + lp + " --output " + fp);
+  expect_one_line_error(r, 1, "is the same file as the input '" + fp + "'");
+  EXPECT_EQ(bytes_of(fp), features_before);
+  r = bfa_cli("train --features " + fp + " --labels " + lp +
+              " --output /nonexistent-dir/heads.safetensors");
+  expect_one_line_error(r, 1, "directory '/nonexistent-dir'");
+
+  const std::string heads = tmp("pipe_out_heads.safetensors");
+  std::remove(heads.c_str());
+  r = bfa_cli("train --quiet --epochs 3 --lr 1e308 --heldout-fraction 0 --features " + fp +
+              " --labels " + lp + " --output " + heads);
+  expect_one_line_error(r, 1, "training diverged");
+  EXPECT_FALSE(std::filesystem::exists(heads));
+
+  const std::string bp = tmp("pipe_out_boxes.txt");
+  write_text(bp, "0 0 0 target 0 0 20 20\n");
+  const std::string boxes_before = bytes_of(bp);
+  r = bfa_cli("annotate --boxes " + bp + " --grid 4x4 --output " + bp);
+  expect_one_line_error(r, 1, "is the same file as the input");
+  EXPECT_EQ(bytes_of(bp), boxes_before);
+  // A file name that is not UTF-8 (byte 0xff): written, and reported in valid JSON.
+  const std::string odd = tmp("pipe_out_labels_") + "\xff.safetensors";
+  r = bfa_cli("annotate --boxes " + bp + " --grid 4x4 --output \"$(printf '" +
+              tmp("pipe_out_labels_") + "\\377.safetensors')\"");
+  EXPECT_EQ(r.status, 0) << r.err;
+  EXPECT_TRUE(nlohmann::json::accept(r.out)) << r.out;
+  EXPECT_TRUE(std::filesystem::exists(odd));
+  std::remove(odd.c_str());
 }
 
 TEST(CliPipelineHelp, ListsTheNewCommands) {

@@ -2,6 +2,7 @@
 // one line on stderr and exit 2 for usage errors, 1 for everything else.
 #include <gtest/gtest.h>
 
+#include <filesystem>
 #include <nlohmann/json.hpp>
 #include <random>
 
@@ -90,9 +91,9 @@ TEST(Cli, ErrorsAreOneLineWithExitTwoForUsageAndOneOtherwise) {
   one_line(r);
   r = bfa_cli("prune --beta 1 --weights " + fixture("heads_gelu.safetensors") + " --tokens " +
               fixture("tokens_gelu.safetensors"));
-  EXPECT_EQ(r.status, 1);
+  EXPECT_EQ(r.status, 2);  // an out-of-range option value is a usage error (issue 16)
   one_line(r);
-  EXPECT_NE(r.err.find("beta=1 is outside [0, 1)"), std::string::npos) << r.err;
+  EXPECT_NE(r.err.find("--beta 1 is outside [0, 1)"), std::string::npos) << r.err;
 }
 
 TEST(Cli, StrategiesRunByName) {
@@ -121,6 +122,134 @@ TEST(Cli, StrategiesRunByName) {
   EXPECT_NE(r.err.find("reads token rows"), std::string::npos) << r.err;
   r = bfa_cli("select --strategy nope --scores " + tmp("s4.safetensors"));
   EXPECT_EQ(r.status, 2);
+}
+
+// Issue 16: every numeric option refuses an empty, non-numeric, non-finite or
+// out-of-range value with exit 2 (before: '' read as 0, a huge seed clamped to 2^64-1,
+// nan accepted, --beta 1 exit 1), and the work a call may ask for is bounded.
+TEST(Cli, NumericOptionsRefuseEmptyNonFiniteAndOutOfRangeValuesWithExitTwo) {
+  const std::string prune = "prune --weights " + fixture("heads_gelu.safetensors") + " --tokens " +
+                            fixture("tokens_gelu.safetensors");
+  const std::string train = "train --features f --labels l --output o";
+  const std::string demo = "demo --output " + tmp("demo_limits");
+  const std::vector<std::string> bad = {
+      prune + " --beta ''",
+      prune + " --eps ''",
+      prune + " --beta nan",
+      prune + " --eps inf",
+      prune + " --eps -0.5",
+      prune + " --eps 0",
+      prune + " --beta 1e999",
+      prune + " --beta 0.5x",
+      prune + " --beta ' 0.5'",
+      prune + " --alpha 0.1,nan",
+      prune + " --alpha 1.5",
+      prune + " --alpha ''",
+      prune + " --seed 18446744073709551616",
+      prune + " --seed -1",
+      prune + " --seed ''",
+      prune + " --seed 1.5",
+      train + " --heldout-fraction nan",
+      train + " --heldout-fraction ''",
+      train + " --lr ''",
+      train + " --lr inf",
+      train + " --lr -1",
+      train + " --epochs ''",
+      train + " --epochs 99999999999999999999",
+      train + " --epochs 100001",
+      train + " --batch 100000",
+      train + " --seed 99999999999999999999",
+      train + " --hidden 100000",
+      demo + " --dim ''",
+      demo + " --dim 1000000000",
+      demo + " --noise nan",
+      demo + " --frames 3",
+      demo + " --frames 1000000",
+      demo + " --epochs -1",
+      demo + " --train-episodes 1000 --frames 10000",
+      "annotate --boxes b --grid 4x4 --output o --views ''",
+      "viz heatmap --weights w --tokens t --output o.png --cell ''",
+  };
+  for (const std::string& args : bad) {
+    const CliRun r = bfa_cli(args);
+    EXPECT_EQ(r.status, 2) << "bfa " << args << "\n" << r.err << r.out;
+    EXPECT_TRUE(r.out.empty()) << "bfa " << args << "\n" << r.out;
+    EXPECT_EQ(r.err.find('\n'), r.err.size() - 1) << r.err;
+  }
+  EXPECT_NE(bfa_cli(demo + " --dim 1000000000").err.find("--dim 1000000000 exceeds the limit"),
+            std::string::npos);
+  // The largest seed is fine.
+  const CliRun ok = bfa_cli(prune + " --strategy random --seed 18446744073709551615");
+  EXPECT_EQ(ok.status, 0) << ok.err;
+}
+
+TEST(Cli, PruneRefusesAnOutputThatIsAnInputBeforeAnyWork) {
+  const std::string tokens = tmp("cli_same_tokens.safetensors");
+  std::filesystem::copy_file(fixture("tokens_gelu.safetensors"), tokens,
+                             std::filesystem::copy_options::overwrite_existing);
+  const auto size_before = std::filesystem::file_size(tokens);
+  const CliRun r = bfa_cli("prune --weights " + fixture("heads_gelu.safetensors") + " --tokens " +
+                           tokens + " --output " + tokens);
+  EXPECT_EQ(r.status, 1) << r.err;
+  EXPECT_NE(r.err.find("is the same file as the input"), std::string::npos) << r.err;
+  EXPECT_EQ(std::filesystem::file_size(tokens), size_before);
+  EXPECT_NO_THROW(io::load_tokens<float>(tokens));
+}
+
+// Text from a file is printed escaped and shortened by inspect, and error messages are
+// bounded whatever the size of what they echo.
+TEST(Cli, InspectEscapesAndShortensTextFromTheFileAndErrorsAreBounded) {
+  io::SafetensorsWriter w;
+  const float one = 1.0f;
+  w.add_matrix("evil\x1b[31mred\r\nname", &one, {1});
+  w.set_metadata("long", std::string(100000, 'x'));
+  w.set_metadata("bell", "a\x07z");
+  const std::string path = tmp("cli_inspect_evil.safetensors");
+  w.write(path);
+  const CliRun r = bfa_cli("inspect " + path);
+  ASSERT_EQ(r.status, 0) << r.err;
+  EXPECT_EQ(r.out.find('\x1b'), std::string::npos);
+  EXPECT_EQ(r.out.find('\r'), std::string::npos);
+  EXPECT_EQ(r.out.find('\x07'), std::string::npos);
+  EXPECT_NE(r.out.find("evil\\x1b[31mred\\x0d\\x0aname"), std::string::npos) << r.out;
+  EXPECT_LT(r.out.size(), 2000u);
+  EXPECT_NE(r.out.find("(100000 bytes)"), std::string::npos);
+  // --json keeps everything, escaped by JSON.
+  const CliRun j = bfa_cli("inspect --json " + path);
+  ASSERT_EQ(j.status, 0) << j.err;
+  EXPECT_EQ(nlohmann::json::parse(j.out)["metadata"]["long"].get<std::string>().size(), 100000u);
+  // A 30 KB option value gives a bounded error line.
+  const CliRun e = bfa_cli("prune --weights w --tokens t --alpha " + std::string(30000, '7') + "z");
+  EXPECT_EQ(e.status, 2);
+  EXPECT_LT(e.err.size(), 2200u) << e.err.size();
+  EXPECT_EQ(e.err.find('\n'), e.err.size() - 1);
+}
+
+// A scores file with a 200 x 200 view: the CLI refuses it with SAW on (its cost grows
+// as N_v^2) and runs it with --no-saw.
+TEST(Cli, SelectBoundsTheSpatialWeightingWork) {
+  const ViewLayout layout{{200, 200}};
+  std::vector<float> intra(std::size_t(layout.num_tokens()), 0.5f), inter{0.5f};
+  const std::string path = tmp("cli_huge_scores.safetensors");
+  io::save_scores(path, layout, intra.data(), inter.data());
+  const CliRun r = bfa_cli("select --scores " + path);
+  EXPECT_EQ(r.status, 1);
+  EXPECT_NE(r.err.find("at most 16384 tokens per view"), std::string::npos) << r.err;
+  EXPECT_EQ(bfa_cli("select --no-saw --scores " + path).status, 0);
+}
+
+// bfa demo checks where it writes before the work: an unwritable quality.md is an error
+// (before: exit 0, "wrote" printed, nothing written).
+TEST(Cli, DemoRefusesAnUnwritableOutputBeforeTheWork) {
+  const std::string out = tmp("cli_demo_unwritable");
+  std::filesystem::create_directories(out + "/quality.md");  // a directory in its place
+  const CliRun r = bfa_cli(
+      "demo --frames 8 --train-episodes 1 --heldout-episodes 1 --epochs 0 "
+      "--dim 8 --output " +
+      out);
+  EXPECT_EQ(r.status, 1) << r.out;
+  EXPECT_NE(r.err.find("quality.md: is a directory"), std::string::npos) << r.err;
+  EXPECT_EQ(r.out.find("wrote to"), std::string::npos) << r.out;
 }
 
 TEST(Cli, HelpAndInspect) {

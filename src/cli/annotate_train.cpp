@@ -7,7 +7,9 @@
 #include <memory>
 #include <set>
 
+#include "../io/messages.hpp"
 #include "bfa/annotate.hpp"
+#include "bfa/io/file.hpp"
 #include "bfa/io/safetensors.hpp"
 #include "bfa/io/weights.hpp"
 #include "bfa/train.hpp"
@@ -128,6 +130,7 @@ std::string roles_text(const CameraRoles& r) {
 
 void run_annotate(const AnnotateArgs& a) {
   const AnnotationConfig config = make_config(a);
+  io::check_output_path(a.output, {a.boxes, a.phases});
   const BoxTable boxes = load_boxes(a.boxes);
   std::optional<PhaseTable> phases;
   if (!a.phases.empty()) phases = load_phase_intervals(a.phases);
@@ -183,7 +186,12 @@ struct TrainArgs {
 
 std::vector<Index> parse_hidden(const std::string& text, const char* option) {
   if (text == "none") return {};
-  return parse_index_list(text, option, 1);
+  std::vector<Index> widths = parse_index_list(text, option, 1);
+  for (const Index w : widths)
+    if (w > limits::kHiddenWidth)
+      throw UsageError(std::string(option) + ": width " + std::to_string(w) +
+                       " exceeds the limit of " + std::to_string(limits::kHiddenWidth));
+  return widths;
 }
 
 // The held-out episodes: evenly spread over the sorted list, the last one always among
@@ -245,6 +253,8 @@ void run_train(const TrainArgs& a) {
   const std::vector<Index> hidden = parse_hidden(a.hidden, "--hidden");
   const std::vector<Index> inter_hidden = parse_hidden(a.inter_hidden, "--inter-hidden");
   const Activation activation = parse_activation(a.activation);
+  // Before the epochs: the heads file can be written and is neither input.
+  io::check_output_path(a.output, {a.features, a.labels});
 
   const FeaturesFile features = FeaturesFile::open(a.features);
   const LabelsFile labels = load_labels(a.labels);
@@ -295,6 +305,13 @@ void run_train(const TrainArgs& a) {
   };
   const std::vector<EpochReport> history =
       fit(heads, train, o, test.examples.empty() ? nullptr : &test, progress);
+  // A learning rate too large for the data makes Adam diverge: refuse to write such heads
+  // (prune would refuse to load them) and say what to change.
+  if (!heads.all_finite())
+    throw NonFiniteError("training diverged: the heads hold NaN or Inf after " +
+                         std::to_string(o.epochs) + " epochs (--lr " + std::to_string(a.lr) +
+                         "); nothing was written to " + io::messages::shown(a.output, 300) +
+                         "; lower --lr");
 
   io::SafetensorsWriter w;
   io::add_heads(w, heads);
@@ -406,10 +423,10 @@ void add_train(CLI::App& root) {
       ->check(CLI::IsMember({"gelu", "gelu_tanh", "relu", "silu"}))
       ->capture_default_str();
   cmd->add_option("--epochs", a->epochs, "passes over the training frames")
-      ->check(CLI::NonNegativeNumber)
+      ->check(CLI::Range(Index(0), limits::kEpochs))
       ->capture_default_str();
   cmd->add_option("--batch", a->batch, "frames per Adam step")
-      ->check(CLI::PositiveNumber)
+      ->check(CLI::Range(Index(1), limits::kBatch))
       ->capture_default_str();
   cmd->add_option("--lr", a->lr, "Adam learning rate")->capture_default_str();
   cmd->add_option("--weight-decay", a->weight_decay, "L2 weight decay (0: off)")

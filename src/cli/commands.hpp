@@ -36,7 +36,36 @@ SelectionOptions to_options(const SelectionArgs& a, Index views);
 /// "0.3,0.2" -> {0.3, 0.2}; throws UsageError naming the option.
 std::vector<double> parse_list(const std::string& text, const char* option);
 
-/// Prints `j` as one JSON document on stdout.
+/// Adds to every option of `app` and of its subcommands, by the option's type: FLOAT
+/// options must be a finite number (not empty, not nan/inf, no overflow to inf); INT
+/// options a decimal integer that fits; UINT options (seeds) a decimal integer in
+/// [0, 2^64 - 1] without a sign. A violation is a CLI::ValidationError (exit 2).
+void check_numeric_options(CLI::App& app);
+
+/// Upper bounds on the work one CLI call may be asked to do (docs/reliability.md). A
+/// value beyond one is a usage error (exit 2) naming the option and the limit. Inputs
+/// read from files are bounded by the library's own limits (bfa/limits.hpp) and by the
+/// per-view SAW limit below (exit 1: the file, not the command line, is at fault).
+namespace limits {
+inline constexpr Index kDemoTokenDim = 4096;   ///< demo --dim
+inline constexpr Index kDemoFrames = 10'000;   ///< demo --frames
+inline constexpr Index kDemoEpisodes = 1'000;  ///< demo --train-episodes, --heldout-episodes
+inline constexpr Index kEpochs = 100'000;      ///< demo/train --epochs
+inline constexpr Index kHiddenWidth = 65'536;  ///< train --hidden, --inter-hidden (each)
+inline constexpr Index kBatch = 65'536;        ///< train --batch
+/// demo: (train + held-out episodes) x frames x N x D, the token values it generates.
+inline constexpr double kDemoTokenValues = double(Index(1) << 28);
+/// select/prune/viz with SAW on: tokens of one view (128 x 128); SAW costs N_v^2.
+inline constexpr Index kSawViewTokens = 16'384;
+}  // namespace limits
+
+/// Throws bfa::InvalidArgument (exit 1) when a view of `layout` (read from `file`) has
+/// more than limits::kSawViewTokens tokens and SAW is on.
+void check_saw_limit(const ViewLayout& layout, const std::string& file, bool saw_enabled);
+
+/// Prints `j` as one JSON document on stdout. Strings that are not UTF-8 (a file name
+/// in another encoding) are printed with U+FFFD in place of the bad bytes, never an
+/// exception after the work is done.
 void print_json(const nlohmann::json& j);
 
 void add_select(CLI::App& root);

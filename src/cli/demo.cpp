@@ -9,6 +9,7 @@
 #include <iostream>
 #include <memory>
 
+#include "bfa/io/file.hpp"
 #include "bfa/io/weights.hpp"
 #include "bfa/pruner.hpp"
 #include "bfa/quality.hpp"
@@ -81,6 +82,31 @@ std::vector<viz::Phase> interaction_bands(const Episode& e) {
   return bands;
 }
 
+// The bound on the work of one demo call (commands.hpp, docs/reliability.md).
+void check_demo_limits(const QualityOptions& q) {
+  const auto at_most = [](Index value, Index limit, const char* option) {
+    if (value > limit)
+      throw UsageError(std::string(option) + " " + std::to_string(value) +
+                       " exceeds the limit of " + std::to_string(limit));
+  };
+  at_most(q.scene.token_dim, limits::kDemoTokenDim, "--dim");
+  at_most(q.scene.num_frames, limits::kDemoFrames, "--frames");
+  at_most(q.train_episodes, limits::kDemoEpisodes, "--train-episodes");
+  at_most(q.heldout_episodes, limits::kDemoEpisodes, "--heldout-episodes");
+  at_most(q.train.epochs, limits::kEpochs, "--epochs");
+  if (q.train.epochs < 0)
+    throw UsageError("--epochs " + std::to_string(q.train.epochs) + " must be >= 0");
+  const double n = double(q.scene.head_grid.size()) +
+                   double(q.scene.num_arms) * double(q.scene.wrist_grid.size());
+  const double values = double(q.train_episodes + q.heldout_episodes) * double(q.scene.num_frames) *
+                        n * double(q.scene.token_dim);
+  if (values > limits::kDemoTokenValues)
+    throw UsageError("the demo would generate " + std::to_string(values) +
+                     " token values ((--train-episodes + --heldout-episodes) x --frames x N=" +
+                     std::to_string(Index(n)) + " x --dim) but the limit is " +
+                     std::to_string(limits::kDemoTokenValues) + "; lower one of them");
+}
+
 }  // namespace
 
 void add_demo(CLI::App& root) {
@@ -118,8 +144,15 @@ void add_demo(CLI::App& root) {
       std::snprintf(stamp, sizeof stamp, "[%6.2fs] ", s);
       std::cout << stamp << line << std::endl;
     };
-    a->quality.scene.validate();
+    try {
+      a->quality.scene.validate();
+    } catch (const InvalidArgument& e) {
+      throw UsageError(e.what());  // a bad option value, as everywhere else: exit 2
+    }
+    check_demo_limits(a->quality);
     fs::create_directories(a->output);
+    // Before the long work: every file below can be written there.
+    io::check_output_path((fs::path(a->output) / "quality.md").string(), {});
     const QualityReport rep = run_quality(a->quality, say);
 
     // The table, as Markdown on stdout and in files.
@@ -129,8 +162,8 @@ void add_demo(CLI::App& root) {
               << "paper default, beta " << a->quality.selection.beta << "):\n\n"
               << md << "\n";
     const fs::path out(a->output);
-    std::ofstream(out / "quality.md") << md;
-    std::ofstream(out / "quality.json") << quality_json(rep) << "\n";
+    io::write_file_atomically((out / "quality.md").string(), md);
+    io::write_file_atomically((out / "quality.json").string(), quality_json(rep) + "\n");
     io::save_heads((out / "heads.safetensors").string(), rep.heads);
 
     // Pictures of one held-out episode.

@@ -1,18 +1,21 @@
 // bfa: the command-line face of the library (SPEC §10).
+#include <csignal>
 #include <iostream>
 #include <string>
 
+#include "../io/messages.hpp"
 #include "bfa/error.hpp"
 #include "bfa/version.hpp"
 #include "commands.hpp"
 
 namespace {
 
-// Errors are one line: the library's messages have none, but file names might.
-std::string one_line(std::string s) {
-  for (char& c : s)
-    if (c == '\n' || c == '\r') c = ' ';
-  return s;
+// Errors are one bounded line: control characters (from file names, option values or
+// file contents) escaped as \xNN, and a message longer than this cut with its length.
+constexpr std::size_t kMaxErrorBytes = 2000;
+
+std::string one_line(const std::string& s) {
+  return bfa::io::messages::shown(s, kMaxErrorBytes);
 }
 
 }  // namespace
@@ -34,6 +37,12 @@ int main(int argc, char** argv) {
   bfa::cli::add_train(app);
   bfa::cli::add_viz(app);
   bfa::cli::add_demo(app);
+  // Every numeric option of every command: an empty, non-numeric, non-finite or
+  // out-of-range value is a usage error (exit 2), never a silent 0 or a clamp.
+  bfa::cli::check_numeric_options(app);
+  // A write beyond RLIMIT_FSIZE then fails with EFBIG (reported, the previous file kept)
+  // instead of killing the process half-way.
+  std::signal(SIGXFSZ, SIG_IGN);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

@@ -1,8 +1,14 @@
 // bfa select / bfa prune / bfa inspect.
+#include <charconv>
+#include <cmath>
 #include <cstdio>
+#include <cstdlib>
 #include <iostream>
+#include <limits>
 #include <memory>
 
+#include "../io/messages.hpp"
+#include "bfa/io/file.hpp"
 #include "bfa/io/safetensors.hpp"
 #include "bfa/io/tokens.hpp"
 #include "bfa/io/weights.hpp"
@@ -11,6 +17,71 @@
 #include "commands.hpp"
 
 namespace bfa::cli {
+
+namespace {
+
+using io::messages::shown;
+
+// The numeric checks of check_numeric_options, on an option's text.
+std::string check_float(const std::string& text) {
+  if (text.empty()) return "an empty value is not a number";
+  char* end = nullptr;
+  const double v = std::strtod(text.c_str(), &end);
+  if (end != text.c_str() + text.size() || std::isspace(static_cast<unsigned char>(text[0])))
+    return "'" + shown(text) + "' is not a number";
+  if (!std::isfinite(v)) return "'" + shown(text) + "' is not a finite number";
+  return {};
+}
+
+template <class Int>
+std::string check_integer(const std::string& text) {
+  if (text.empty()) return "an empty value is not an integer";
+  const char* first = text.data();
+  const char* last = text.data() + text.size();
+  if (std::is_unsigned_v<Int> && (text[0] == '-' || text[0] == '+'))
+    return "'" + shown(text) + "' must be an integer >= 0 without a sign";
+  Int v = 0;
+  const auto [ptr, ec] = std::from_chars(first, last, v);
+  if (ec == std::errc::result_out_of_range)
+    return "'" + shown(text) + "' is out of range (" +
+           std::to_string(std::numeric_limits<Int>::min()) + " .. " +
+           std::to_string(std::numeric_limits<Int>::max()) + ")";
+  if (ec != std::errc() || ptr != last) return "'" + shown(text) + "' is not a decimal integer";
+  return {};
+}
+
+void add_numeric_checks(CLI::App& app) {
+  for (CLI::Option* o : app.get_options()) {
+    if (o->get_expected_max() == 0) continue;  // a flag
+    // "FLOAT", or "FLOAT:<validator descriptions>" once validators are attached.
+    std::string type = o->get_type_name();
+    type = type.substr(0, type.find(':'));
+    if (type == "FLOAT")
+      o->check(CLI::Validator(check_float, ""));
+    else if (type == "INT")
+      o->check(CLI::Validator(check_integer<long long>, ""));
+    else if (type == "UINT")
+      o->check(CLI::Validator(check_integer<unsigned long long>, ""));
+  }
+  for (CLI::App* sub : app.get_subcommands({})) add_numeric_checks(*sub);
+}
+
+}  // namespace
+
+void check_numeric_options(CLI::App& app) {
+  add_numeric_checks(app);
+}
+
+void check_saw_limit(const ViewLayout& layout, const std::string& file, bool saw_enabled) {
+  if (!saw_enabled) return;
+  for (Index v = 0; v < layout.num_views(); ++v)
+    BFA_CHECK(layout.view_size(v) <= limits::kSawViewTokens, shown(file, 300), ": view ", v,
+              " has a ", layout.grid(v).rows, "x", layout.grid(v).cols, " grid (",
+              layout.view_size(v), " tokens) but the CLI's spatial weighting takes at most ",
+              limits::kSawViewTokens,
+              " tokens per view (its cost grows as N_v^2; --no-saw "
+              "lifts the limit)");
+}
 
 std::vector<double> parse_list(const std::string& text, const char* option) {
   std::vector<double> out;
@@ -25,8 +96,12 @@ std::vector<double> parse_list(const std::string& text, const char* option) {
     } catch (const std::exception&) {
       used = 0;
     }
-    if (item.empty() || used != item.size())
-      throw UsageError(std::string(option) + " '" + text + "': '" + item + "' is not a number");
+    if (item.empty() || used != item.size() || std::isspace(static_cast<unsigned char>(item[0])))
+      throw UsageError(std::string(option) + " '" + shown(text) + "': '" + shown(item) +
+                       "' is not a number");
+    if (!std::isfinite(x))
+      throw UsageError(std::string(option) + " '" + shown(text) + "': '" + shown(item) +
+                       "' is not a finite number");
     out.push_back(x);
     if (comma == std::string::npos) break;
     pos = comma + 1;
@@ -72,7 +147,17 @@ SelectionOptions to_options(const SelectionArgs& a, Index views) {
       throw UsageError("--alpha has " + std::to_string(o.alpha.size()) +
                        " values but the input has V=" + std::to_string(views) +
                        " views (give 1 or " + std::to_string(views) + ")");
+    for (const double x : o.alpha)
+      if (!(x >= 0.0 && x <= 1.0))
+        throw UsageError(
+            detail::concat("--alpha '", shown(a.alpha), "': ", x, " is outside [0, 1]"));
   }
+  // The library's ranges, checked here so that a bad option is a usage error (exit 2)
+  // like every other out-of-range option value.
+  if (!(a.beta >= 0.0 && a.beta < 1.0))
+    throw UsageError(detail::concat("--beta ", a.beta, " is outside [0, 1)"));
+  if (!(std::isfinite(a.eps) && a.eps > 0.0))
+    throw UsageError(detail::concat("--eps ", a.eps, " must be > 0"));
   o.beta = a.beta;
   o.saw.enabled = !a.no_saw;
   o.saw.eps = a.eps;
@@ -82,7 +167,7 @@ SelectionOptions to_options(const SelectionArgs& a, Index views) {
 }
 
 void print_json(const nlohmann::json& j) {
-  std::cout << j.dump() << "\n";
+  std::cout << j.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace) << "\n";
 }
 
 namespace {
@@ -169,6 +254,7 @@ void add_select(CLI::App& root) {
     if (args->strategy != "bfapp") {
       const io::SafetensorsFile file = io::SafetensorsFile::load(*scores);
       const io::ScoreFile<float> f = io::load_scores<float>(file);
+      check_saw_limit(f.layout, *scores, !args->no_saw);
       std::vector<float> external;
       for (Index v = 0; file.find("external." + std::to_string(v)); ++v) {
         const RowMatrixXf e = file.matrix<float>("external." + std::to_string(v));
@@ -184,6 +270,7 @@ void add_select(CLI::App& root) {
       return;
     }
     const io::ScoreFile<double> f = io::load_scores<double>(*scores);
+    check_saw_limit(f.layout, *scores, !args->no_saw);
     Selector<double> selector(f.layout, to_options(*args, f.layout.num_views()));
     const BasicSelection<double> s = selector.select(f.intra.data(), f.inter.data());
     print_json(selection_json(f.layout, s));
@@ -208,7 +295,10 @@ void add_prune(CLI::App& root) {
                   "safetensors file");
   add_selection_options(*cmd, *args);
   cmd->callback([args, weights, tokens, output] {
+    // Before any work: the output can be written and is not an input.
+    if (!output->empty()) io::check_output_path(*output, {*weights, *tokens});
     const io::TokenFile<double> t = io::load_tokens<double>(*tokens);
+    check_saw_limit(t.layout, *tokens, !args->no_saw);
     io::HeadsExpectation expect;
     expect.token_dim = t.tokens.cols();
     expect.num_views = t.layout.num_views();
@@ -284,17 +374,22 @@ void add_inspect(CLI::App& root) {
       print_json(j);
       return;
     }
+    // Text from the file is printed escaped (control characters as \xNN, so no terminal
+    // escape or line break gets through) and shortened: names to 120 bytes, metadata
+    // values to 200, shapes to 8 extents.
     std::size_t width = 4;
-    for (const io::TensorInfo& t : f.tensors()) width = std::max(width, t.name.size());
-    std::cout << f.name() << ": " << f.tensors().size() << " tensors\n";
-    for (const auto& [k, v] : f.metadata()) std::cout << "  metadata " << k << " = " << v << "\n";
+    std::vector<std::string> names;
     for (const io::TensorInfo& t : f.tensors()) {
-      std::string shape = "[";
-      for (std::size_t i = 0; i < t.shape.size(); ++i)
-        shape += (i ? ", " : "") + std::to_string(t.shape[i]);
-      shape += "]";
-      std::printf("  %-*s  %-4s  %s\n", int(width), t.name.c_str(), io::dtype_name(t.dtype),
-                  shape.c_str());
+      names.push_back(shown(t.name, 120));
+      width = std::max(width, names.back().size());
+    }
+    std::cout << shown(f.name(), 300) << ": " << f.tensors().size() << " tensors\n";
+    for (const auto& [k, v] : f.metadata())
+      std::cout << "  metadata " << shown(k, 120) << " = " << shown(v, 200) << "\n";
+    for (std::size_t i = 0; i < f.tensors().size(); ++i) {
+      const io::TensorInfo& t = f.tensors()[i];
+      std::printf("  %-*s  %-4s  %s\n", int(std::min<std::size_t>(width, 160)), names[i].c_str(),
+                  io::dtype_name(t.dtype), io::messages::shape_text(t.shape).c_str());
     }
   });
 }

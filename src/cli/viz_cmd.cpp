@@ -6,6 +6,7 @@
 #include <set>
 
 #include "bfa/annotate.hpp"
+#include "bfa/io/file.hpp"
 #include "bfa/io/tokens.hpp"
 #include "bfa/io/weights.hpp"
 #include "bfa/pruner.hpp"
@@ -105,6 +106,15 @@ std::vector<viz::Image> camera_images(const PictureArgs& p, Index views) {
     out[std::size_t(v)] = viz::read_png(item.substr(eq + 1));
   }
   return out;
+}
+
+// Before any work: --output can be written and is none of the inputs (the --image files
+// included).
+void check_output(const PictureArgs& p, std::vector<std::string> inputs) {
+  for (const std::string& item : p.images)
+    if (const std::size_t eq = item.find('='); eq != std::string::npos)
+      inputs.push_back(item.substr(eq + 1));
+  io::check_output_path(p.output, inputs);
 }
 
 void check_strategy(const SelectionArgs& s) {
@@ -229,6 +239,7 @@ void add_viz(CLI::App& root) {
     cmd->add_flag("--refined", o->refined, "draw the refined scores instead of S_intra");
     cmd->callback([o, p, cmd] {
       p->title_given = cmd->count("--title") > 0;
+      check_output(*p, {o->weights, o->tokens, o->features});
       const Observation obs = load_observation(*o);
       const BasicSelection<float> s = score(*o, obs);
       const auto images = camera_images(*p, obs.layout.num_views());
@@ -246,6 +257,7 @@ void add_viz(CLI::App& root) {
     add_picture_options(*cmd, *p, true);
     cmd->callback([o, p, cmd] {
       p->title_given = cmd->count("--title") > 0;
+      check_output(*p, {o->weights, o->tokens, o->features});
       const Observation obs = load_observation(*o);
       const BasicSelection<float> s = score(*o, obs);
       const auto images = camera_images(*p, obs.layout.num_views());
@@ -268,7 +280,9 @@ void add_viz(CLI::App& root) {
     cmd->callback([scores, sel, refined, p, cmd] {
       p->title_given = cmd->count("--title") > 0;
       check_strategy(*sel);
+      check_output(*p, {*scores});
       const io::ScoreFile<float> f = io::load_scores<float>(*scores);
+      check_saw_limit(f.layout, *scores, !sel->no_saw);
       Selector<float> selector(f.layout, to_options(*sel, f.layout.num_views()));
       const BasicSelection<float> s = selector.select(f.intra.data(), f.inter.data());
       const auto images = camera_images(*p, f.layout.num_views());
@@ -309,6 +323,7 @@ void add_viz(CLI::App& root) {
       if (!parse_pair(*plot, pw, ph) || pw < 32 || ph < 32 || pw > 16384 || ph > 16384)
         throw UsageError("--plot-size '" + *plot + "' is not WxH with sides in [32, 16384]");
       const std::vector<Index> arm_list = parse_index_list(*arms, "--arm", 0);
+      check_output(*p, {*weights, *features, *phases});
       const FeaturesFile f = FeaturesFile::open(*features);
       BFA_CHECK(f.has_episode(*episode), *features, " has no episode ", *episode);
       const Index frames = f.frames(*episode), views = f.layout().num_views();
