@@ -1,14 +1,22 @@
 #!/usr/bin/env bash
-# Builds the safetensors libFuzzer harness (clang, -fsanitize=fuzzer,address,undefined)
-# and runs it for a given time.
+# Builds the libFuzzer harnesses (clang, -fsanitize=fuzzer,address,undefined) and runs
+# each for a given time:
 #
-#   scripts/fuzz.sh [SECONDS] [extra libFuzzer flags...]     (default: 300 seconds)
+#   scripts/fuzz.sh [SECONDS] [extra libFuzzer flags...]     (default: 300 seconds each)
 #
-# Environment: BFA_FUZZ_BUILD_DIR (default build-fuzz), BFA_FUZZ_JOBS (build jobs, 2).
-# The working corpus lives in $BFA_FUZZ_BUILD_DIR/fuzz-corpus and grows across runs; it is
-# seeded with valid files (tests/data/malformed/make_corpus.py --seeds) and the malformed
-# corpus. A crashing input lands in $BFA_FUZZ_BUILD_DIR/fuzz-artifacts/: fix the bug, then
-# keep the input as tests/data/malformed/fuzz-<what>.safetensors (a regression test).
+# Harnesses (tests/fuzz/): safetensors (the reader), loaders (tokens, scores and heads
+# on top of it), text (box and phase files).
+#
+# Environment: BFA_FUZZ_BUILD_DIR (default build-fuzz), BFA_FUZZ_JOBS (build jobs, 2),
+# BFA_FUZZ_TARGETS (default "safetensors loaders text"), BFA_FUZZ_MERGE=1 (after the run,
+# merge what the fuzzer found into the kept corpus tests/fuzz/corpus/<harness>/, keeping
+# only inputs that add coverage; the ctests fuzz.replay.* replay that corpus).
+# The working corpus lives in $BFA_FUZZ_BUILD_DIR/fuzz-corpus[-<harness>] and grows across
+# runs; safetensors is seeded with valid files (tests/data/malformed/make_corpus.py
+# --seeds) and the malformed corpus, the others with tests/fuzz/corpus/<harness>/. A
+# crashing input lands in $BFA_FUZZ_BUILD_DIR/fuzz-artifacts[-<harness>]/: fix the bug,
+# then keep the input as a regression test (tests/data/malformed/fuzz-<what>.safetensors
+# for the reader, tests/fuzz/corpus/<harness>/ for the others).
 set -euo pipefail
 
 secs="${1:-300}"
@@ -40,7 +48,10 @@ fi
 cmake -S "$root" -B "$build" -DCMAKE_CXX_COMPILER=clang++ -DCMAKE_BUILD_TYPE=RelWithDebInfo \
   -DBFA_BUILD_FUZZ=ON -DBFA_BUILD_TESTS=OFF -DBFA_BUILD_CLI=OFF -DBFA_BUILD_EXAMPLES=OFF \
   -DBFA_BUILD_BENCH=OFF -DBFA_INSTALL=OFF >/dev/null
-cmake --build "$build" -j "$jobs" --target fuzz_safetensors
+targets="${BFA_FUZZ_TARGETS:-safetensors loaders text}"
+for t in $targets; do
+  cmake --build "$build" -j "$jobs" --target "fuzz_$t"
+done
 
 corpus="$build/fuzz-corpus"
 seeds="$build/fuzz-seeds"
@@ -84,7 +95,26 @@ cat >"$dict" <<'DICT'
 "        "
 DICT
 
-echo "fuzz.sh: running fuzz_safetensors for ${secs}s" >&2
-"$build/tests/fuzz/fuzz_safetensors" "$corpus" "$seeds" "$root/tests/data/malformed" \
-  -dict="$dict" -max_total_time="$secs" -max_len=4096 -timeout=10 -rss_limit_mb=2048 \
-  -artifact_prefix="$artifacts/" -print_final_stats=1 "$@"
+for t in $targets; do
+  case "$t" in
+    safetensors)
+      echo "fuzz.sh: running fuzz_safetensors for ${secs}s" >&2
+      "$build/tests/fuzz/fuzz_safetensors" "$corpus" "$seeds" "$root/tests/data/malformed" \
+        -dict="$dict" -max_total_time="$secs" -max_len=4096 -timeout=10 -rss_limit_mb=2048 \
+        -artifact_prefix="$artifacts/" -print_final_stats=1 "$@"
+      ;;
+    loaders | text)
+      kept="$root/tests/fuzz/corpus/$t"
+      work="$build/fuzz-corpus-$t"
+      mkdir -p "$work" "$build/fuzz-artifacts-$t"
+      echo "fuzz.sh: running fuzz_$t for ${secs}s" >&2
+      "$build/tests/fuzz/fuzz_$t" "$work" "$kept" -dict="$root/tests/fuzz/$t.dict" \
+        -max_total_time="$secs" -max_len=4096 -timeout=10 -rss_limit_mb=2048 \
+        -artifact_prefix="$build/fuzz-artifacts-$t/" -print_final_stats=1 "$@"
+      if [ "${BFA_FUZZ_MERGE:-0}" = 1 ]; then
+        "$build/tests/fuzz/fuzz_$t" -merge=1 -max_len=4096 "$kept" "$work"
+      fi
+      ;;
+    *) echo "fuzz.sh: unknown harness '$t'" >&2; exit 2 ;;
+  esac
+done

@@ -35,7 +35,7 @@ if(BFA_CONSUMER_TESTS)
 endif()
 
 # --- test executables (one line per area) ---
-bfa_add_test(bfa_io_tests safetensors_test.cpp)
+bfa_add_test(bfa_io_tests safetensors_test.cpp file_test.cpp)
 bfa_add_test(bfa_viz_tests viz_test.cpp)
 bfa_add_test(bfa_core_tests
   tensor_test.cpp mlp_test.cpp heads_test.cpp spatial_weighting_test.cpp selection_test.cpp
@@ -79,3 +79,17 @@ endif()
 bfa_add_test(bfa_strategy_tests strategies_test.cpp synthetic_test.cpp)
 bfa_add_test(bfa_quality_tests quality_test.cpp)
 target_link_libraries(bfa_quality_tests PRIVATE nlohmann_json::nlohmann_json)
+# The fuzz harnesses (tests/fuzz/) replayed without libFuzzer, by any compiler and under
+# the asan preset's sanitizers: every kept corpus input plus a bounded number of seeded
+# mutations (replay_main.cpp). scripts/fuzz.sh runs the coverage-guided fuzzer.
+foreach(h safetensors loaders text)
+  add_executable(fuzz_replay_${h} fuzz/fuzz_${h}.cpp fuzz/replay_main.cpp)
+  target_link_libraries(fuzz_replay_${h} PRIVATE bfa::bfa bfa_project_options)
+endforeach()
+add_test(NAME fuzz.replay.safetensors
+         COMMAND fuzz_replay_safetensors --mutations 3000 ${CMAKE_CURRENT_SOURCE_DIR}/data/malformed
+                 ${CMAKE_CURRENT_SOURCE_DIR}/fuzz/corpus/loaders)
+add_test(NAME fuzz.replay.loaders
+         COMMAND fuzz_replay_loaders --mutations 3000 ${CMAKE_CURRENT_SOURCE_DIR}/fuzz/corpus/loaders)
+add_test(NAME fuzz.replay.text
+         COMMAND fuzz_replay_text --mutations 3000 ${CMAKE_CURRENT_SOURCE_DIR}/fuzz/corpus/text)

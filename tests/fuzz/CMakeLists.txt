@@ -13,9 +13,29 @@ set(BFA_FUZZ_FLAGS
 # and sanitizers whatever flags the library is built with.
 add_executable(fuzz_safetensors
   fuzz_safetensors.cpp
+  ${PROJECT_SOURCE_DIR}/src/io/file.cpp
   ${PROJECT_SOURCE_DIR}/src/io/safetensors.cpp)
 target_include_directories(fuzz_safetensors PRIVATE ${PROJECT_SOURCE_DIR}/include)
 target_link_libraries(fuzz_safetensors PRIVATE
   Eigen3::Eigen nlohmann_json::nlohmann_json bfa_project_options)
 target_compile_options(fuzz_safetensors PRIVATE ${BFA_FUZZ_FLAGS})
 target_link_options(fuzz_safetensors PRIVATE ${BFA_FUZZ_FLAGS})
+
+# The loaders on top of the reader (tokens, scores, heads) and the box/phase text parsers.
+add_executable(fuzz_loaders
+  fuzz_loaders.cpp
+  ${PROJECT_SOURCE_DIR}/src/io/file.cpp
+  ${PROJECT_SOURCE_DIR}/src/io/safetensors.cpp
+  ${PROJECT_SOURCE_DIR}/src/io/tokens.cpp
+  ${PROJECT_SOURCE_DIR}/src/io/weights.cpp)
+target_compile_definitions(fuzz_loaders PRIVATE BFA_FUZZ_OWN_INSTANTIATIONS=1)
+add_executable(fuzz_text
+  fuzz_text.cpp
+  ${PROJECT_SOURCE_DIR}/src/annotate.cpp)
+foreach(t fuzz_loaders fuzz_text)
+  target_include_directories(${t} PRIVATE ${PROJECT_SOURCE_DIR}/include)
+  target_link_libraries(${t} PRIVATE Eigen3::Eigen nlohmann_json::nlohmann_json
+                                     Threads::Threads bfa_project_options)
+  target_compile_options(${t} PRIVATE ${BFA_FUZZ_FLAGS})
+  target_link_options(${t} PRIVATE ${BFA_FUZZ_FLAGS})
+endforeach()
