@@ -31,7 +31,8 @@ add_executable(fuzz_loaders
 target_compile_definitions(fuzz_loaders PRIVATE BFA_FUZZ_OWN_INSTANTIATIONS=1)
 add_executable(fuzz_text
   fuzz_text.cpp
-  ${PROJECT_SOURCE_DIR}/src/annotate.cpp)
+  ${PROJECT_SOURCE_DIR}/src/annotate.cpp
+  ${PROJECT_SOURCE_DIR}/src/io/file.cpp)
 foreach(t fuzz_loaders fuzz_text)
   target_include_directories(${t} PRIVATE ${PROJECT_SOURCE_DIR}/include)
   target_link_libraries(${t} PRIVATE Eigen3::Eigen nlohmann_json::nlohmann_json
