@@ -40,6 +40,13 @@ bfa_add_test(bfa_viz_tests viz_test.cpp)
 bfa_add_test(bfa_core_tests
   tensor_test.cpp mlp_test.cpp heads_test.cpp spatial_weighting_test.cpp selection_test.cpp
   pruner_test.cpp)
+# The thread-safety contract. Header-only (its own instantiations), so that the tsan
+# preset builds this one file and not the library.
+add_executable(bfa_concurrency_tests concurrency_test.cpp)
+target_include_directories(bfa_concurrency_tests PRIVATE ${PROJECT_SOURCE_DIR}/include)
+target_link_libraries(bfa_concurrency_tests PRIVATE Eigen3::Eigen Threads::Threads GTest::gtest
+                                                    GTest::gtest_main bfa_project_options)
+gtest_discover_tests(bfa_concurrency_tests DISCOVERY_MODE PRE_TEST PROPERTIES TIMEOUT 120)
 # Its own executable: it replaces the C allocator to count allocations.
 bfa_add_test(bfa_alloc_tests alloc_test.cpp)
 bfa_add_test(bfa_annotate_tests annotate_test.cpp)

@@ -39,6 +39,15 @@ class IoError : public std::runtime_error {
   using std::runtime_error::runtime_error;
 };
 
+/// A second call on an object that allows one call at a time (a Pruner, a Selector, a
+/// HierarchicalSelector, a thread pool) while the first is still running: a bug in the
+/// caller, refused before it touches the object's scratch (docs/semantics.md, "Thread
+/// safety"). The running call is not disturbed.
+class ConcurrentUse : public std::logic_error {
+ public:
+  using std::logic_error::logic_error;
+};
+
 namespace detail {
 
 /// Concatenates the streamable arguments into one string.

@@ -12,6 +12,7 @@
 #include <type_traits>
 #include <vector>
 
+#include "bfa/detail/in_use.hpp"
 #include "bfa/detail/thread_pool.hpp"
 #include "bfa/error.hpp"
 #include "bfa/heads.hpp"
@@ -138,8 +139,11 @@ struct PrunerOptions {
 /// @tparam Scalar  arithmetic type, float or double. Token buffers may be float, double,
 ///                 Eigen::half or Eigen::bfloat16; other than Scalar they are converted
 ///                 row by row into a buffer sized at configuration.
-/// @note Thread safety: `prune` and `prune_batch` use the object's scratch: one call at a
-///       time per Pruner. Use one Pruner per thread, or `prune_batch` with threads > 1.
+/// @note Thread safety: `select`, `prune` and `prune_batch` use the object's scratch: one
+///       call at a time per Pruner. A call made while another is running on the same
+///       Pruner throws ConcurrentUse (and leaves the running call alone). Use one Pruner
+///       per thread, or `prune_batch` with threads > 1. The selection a call returns is
+///       the Pruner's: read it before the next call, from the thread that made it.
 template <class Scalar>
 class Pruner {
   static_assert(std::is_same_v<Scalar, float> || std::is_same_v<Scalar, double>);
@@ -195,6 +199,7 @@ class Pruner {
   /// @param cls     V x D_c CLS rows, or empty to use the per-view token means
   template <class T>
   const BasicSelection<Scalar>& select(TokenMap<T> tokens, TokenMap<T> cls = {}) {
+    const detail::UseGuard guard(busy_, "Pruner::select", "Pruner");
     check_inputs(tokens, cls, 1);
     run_one(contexts_.front(), tokens.data(), tokens.row_stride(), cls.data(), cls.row_stride(),
             results_.front());
@@ -211,6 +216,7 @@ class Pruner {
   template <class T>
   const BasicSelection<Scalar>& prune(TokenMap<T> tokens, MutableTokenMap<T> out,
                                       SideArrays sides = {}, TokenMap<T> cls = {}) {
+    const detail::UseGuard guard(busy_, "Pruner::prune", "Pruner");
     check_inputs(tokens, cls, 1);
     check_outputs(out, sides, 1);
     BasicSelection<Scalar>& r = results_.front();
@@ -225,6 +231,7 @@ class Pruner {
   template <class T>
   void prune_batch(Index batch, TokenMap<T> tokens, MutableTokenMap<T> out, SideArrays sides = {},
                    TokenMap<T> cls = {}) {
+    const detail::UseGuard guard(busy_, "Pruner::prune_batch", "Pruner");
     BFA_CHECK(batch >= 1 && batch <= options_.max_batch, "batch=", batch,
               " is outside [1, max_batch=", options_.max_batch, "]");
     check_inputs(tokens, cls, batch);
@@ -343,6 +350,7 @@ class Pruner {
   std::vector<Context> contexts_;
   std::vector<BasicSelection<Scalar>> results_;
   std::unique_ptr<detail::ThreadPool> pool_;
+  detail::UseFlag busy_;  // held by the running select/prune/prune_batch
 };
 
 extern template class Pruner<float>;

@@ -16,6 +16,7 @@
 #include <type_traits>
 #include <vector>
 
+#include "bfa/detail/in_use.hpp"
 #include "bfa/detail/kth_largest.hpp"
 #include "bfa/error.hpp"
 #include "bfa/layout.hpp"
@@ -56,8 +57,9 @@ inline double rank_key(double x) noexcept {
 }  // namespace detail
 
 /// Local + global top-k on Ŝ and S_inter (steps 1 and 2 above), from the counts alone.
-/// @note Thread safety: `select` uses the object's scratch; one call at a time per object
-///       (copy the object for another thread).
+/// @note Thread safety: `select` and `select_refining` use the object's scratch: one call
+///       at a time per object (copy the object for another thread); a concurrent or
+///       re-entrant call throws ConcurrentUse.
 class HierarchicalSelector {
  public:
   HierarchicalSelector() = default;
@@ -124,8 +126,8 @@ class HierarchicalSelector {
   /// T, the k-th largest key, comes from a selection on a copy of the keys; then one pass
   /// in ascending index order keeps every key > T and the first k − #{key > T} keys equal
   /// to T. That is exactly the top k under the tie rule, and it comes out ascending.
-  void select(const double* refined, const double* inter, Index* kept,
-              Index* kept_per_view) noexcept {
+  void select(const double* refined, const double* inter, Index* kept, Index* kept_per_view) {
+    const detail::UseGuard guard(busy_, "HierarchicalSelector::select", "HierarchicalSelector");
     // Local stage: the keep_v best of each view, by (Ŝ desc, index asc); the survivors
     // come out view by view, ascending, with their global key F = S_inter·Ŝ.
     const Index V = layout_.num_views();
@@ -183,7 +185,9 @@ class HierarchicalSelector {
   /// recomputations leave the local result as it was.
   template <class Refine>
   void select_refining(double* refined, const double* inter, const double* err, Refine&& refine,
-                       Index* kept, Index* kept_per_view) noexcept {
+                       Index* kept, Index* kept_per_view) {
+    const detail::UseGuard guard(busy_, "HierarchicalSelector::select_refining",
+                                 "HierarchicalSelector");
     const Index V = layout_.num_views();
     Index m = 0;
     for (Index v = 0; v < V; ++v) {
@@ -354,6 +358,7 @@ class HierarchicalSelector {
   std::vector<double> band_key_;               // their exact keys
   std::vector<Index> band_;                    // the positions a stage keeps
   std::vector<Index> band_index_;              // global indices handed to `refine`
+  detail::UseFlag busy_;                       // held by the running select
 };
 
 /// Options of the BFA++ selection from scores.
@@ -369,7 +374,8 @@ struct SelectionOptions {
 /// Scores → Selection: non-finite handling, SAW + normalisation, hierarchical selection.
 /// This is the entry point for a runtime that runs the heads elsewhere (e.g. on its own
 /// accelerator) and hands over V·N scores.
-/// @note Thread safety: one `select` at a time per object; copy it for another thread.
+/// @note Thread safety: one `select` at a time per object; copy it for another thread. A
+///       concurrent call throws ConcurrentUse.
 template <class Scalar>
 class Selector {
  public:
@@ -424,6 +430,7 @@ class Selector {
   /// @param[out] out    from make_result(); filled in place (no allocation)
   /// @throws NonFiniteError with options().strict and a non-finite score.
   void select(const Scalar* intra, const Scalar* inter, BasicSelection<Scalar>& out) {
+    const detail::UseGuard guard(busy_, "Selector::select", "Selector");
     BFA_CHECK(out.kept.size() == std::size_t(output_size()) && out.intra.size() == s_.size() &&
                   out.inter.size() == inter_.size(),
               "the result holds ", out.kept.size(), " indices and ", out.intra.size(),
@@ -697,6 +704,7 @@ class Selector {
   std::vector<double> flo_, fhi_, bound_;  // per view: float min and max of R, its bound E
   std::vector<unsigned char> known_;       // per view: lo_ and hi_ are known this call
   std::vector<double> err_;                // per view: bound on |Ŝ − exact Ŝ|
+  detail::UseFlag busy_;                   // held by the running select
 };
 
 extern template class Selector<float>;

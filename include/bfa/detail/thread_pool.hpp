@@ -11,6 +11,7 @@
 #include <thread>
 #include <vector>
 
+#include "bfa/detail/in_use.hpp"
 #include "bfa/tensor.hpp"
 
 namespace bfa::detail {
@@ -37,10 +38,13 @@ class ThreadPool {
   Index size() const noexcept { return Index(workers_.size()) + 1; }
 
   /// Runs task(context, m) for every member m in [0, size()); member 0 is the caller.
-  /// Rethrows the first exception a member threw.
+  /// Rethrows the first exception a member threw. One run at a time: a run called while
+  /// another is under way (from another thread, or from a task) throws ConcurrentUse.
   void run(Task task, void* context) {
     {
       std::lock_guard<std::mutex> lock(mutex_);
+      if (running_) fail_concurrent("ThreadPool::run", "thread pool");
+      running_ = true;
       task_ = task;
       context_ = context;
       pending_ = Index(workers_.size());
@@ -56,6 +60,7 @@ class ThreadPool {
     }
     std::unique_lock<std::mutex> lock(mutex_);
     done_.wait(lock, [this] { return pending_ == 0; });
+    running_ = false;
     if (mine) std::rethrow_exception(mine);
     if (error_) std::rethrow_exception(error_);
   }
@@ -96,6 +101,7 @@ class ThreadPool {
   Index pending_ = 0;
   std::uint64_t generation_ = 0;
   bool stop_ = false;
+  bool running_ = false;  // a run is under way (its caller waits for the team)
   std::exception_ptr error_;
 };
 
