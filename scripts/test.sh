@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Installs what is missing, builds the development preset and runs the whole suite, then
-# does the same under AddressSanitizer + UndefinedBehaviorSanitizer. This is what CI runs.
+# does the same under AddressSanitizer + UndefinedBehaviorSanitizer, then the tests that use
+# threads under ThreadSanitizer (one executable). This is what CI runs.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 jobs="${BFA_JOBS:-$(nproc)}"
@@ -14,3 +15,7 @@ ctest --preset dev -j "$jobs"
 cmake --preset asan
 cmake --build --preset asan -j "$jobs"
 ctest --preset asan -j "$jobs"
+
+cmake --preset tsan
+cmake --build --preset tsan -j "$jobs"
+ctest --preset tsan -j "$jobs"

@@ -59,6 +59,20 @@ TEST(Allocations, BatchOnTwoThreadsDoesNotAllocate) {
       allocations_in([&] { pruner.prune_batch(B, token_map(tokens), mutable_token_map(out)); }), 0);
 }
 
+TEST(Allocations, GuardedSelectFromScoresDoesNotAllocate) {
+  // Selector::select takes and gives back its in-use flag on every call: no heap.
+  const ViewLayout layout = ViewLayout::uniform(3, 16, 16);
+  Selector<float> selector(layout, SelectionOptions{});
+  std::vector<float> intra(std::size_t(layout.num_tokens()), 0.25f), inter = {0.5f, 0.7f, 0.9f};
+  for (std::size_t i = 0; i < intra.size(); ++i) intra[i] = float(i % 37) / 37.0f;
+  Selection out = selector.make_result();
+  selector.select(intra.data(), inter.data(), out);
+  EXPECT_EQ(allocations_in([&] {
+              for (int i = 0; i < 3; ++i) selector.select(intra.data(), inter.data(), out);
+            }),
+            0);
+}
+
 TEST(Allocations, EigenProductWouldAllocateAtThisShape) {
   // Why detail::LayerGemm exists: the plain expression allocates here.
   RowMatrixXf x = RowMatrixXf::Random(768, 1152), w = RowMatrixXf::Random(256, 1152), y(768, 256);

@@ -43,8 +43,9 @@ void run_with_deadline(const char* what, double seconds, const std::function<voi
 }
 
 /// Two threads start together and each calls `call(thread)` until `iterations` calls
-/// are done or `seconds` have passed. A call returns true for a correct result, false for
-/// a wrong one, and throws std::logic_error when it is refused.
+/// are done, `seconds` have passed, or there is evidence enough (200 correct calls and 20
+/// refused ones). A call returns true for a correct result, false for a wrong one, and
+/// throws std::logic_error when it is refused.
 struct Race {
   long ok = 0, wrong = 0, refused = 0, other = 0;
   std::string first_refusal;
@@ -62,6 +63,7 @@ Race race(long iterations, double seconds, const std::function<bool(int)>& call)
     while (ready.load() < 2) {
     }
     for (long i = 0; i < iterations && Clock::now() < stop; ++i) {
+      if (ok.load() >= 200 && refused.load() >= 20) break;
       try {
         (call(id) ? ok : wrong).fetch_add(1);
       } catch (const std::logic_error& e) {

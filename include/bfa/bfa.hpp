@@ -10,6 +10,7 @@
 #include "bfa/io/tokens.hpp"
 #include "bfa/io/weights.hpp"
 #include "bfa/layout.hpp"
+#include "bfa/limits.hpp"
 #include "bfa/mlp.hpp"
 #include "bfa/pruner.hpp"
 #include "bfa/quality.hpp"

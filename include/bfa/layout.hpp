@@ -8,7 +8,9 @@
 #include <initializer_list>
 #include <vector>
 
+#include "bfa/detail/checked.hpp"
 #include "bfa/error.hpp"
+#include "bfa/limits.hpp"
 #include "bfa/tensor.hpp"
 
 namespace bfa {
@@ -38,15 +40,23 @@ class ViewLayout {
  public:
   ViewLayout() = default;
 
-  /// @throws InvalidArgument when there is no view or a grid side is < 1.
+  /// @throws InvalidArgument when there is no view, a grid side is < 1, or a size is
+  ///         beyond its limit: V > kMaxViews, a side > kMaxGridSide, N > kMaxTokens.
   explicit ViewLayout(std::vector<Grid> grids) : grids_(std::move(grids)) {
     BFA_CHECK(!grids_.empty(), "a layout needs at least one view (V=0)");
+    detail::check_limit(Index(grids_.size()), kMaxViews, "the layout's views V", "kMaxViews");
     offsets_.reserve(grids_.size() + 1);
     offsets_.push_back(0);
     for (std::size_t v = 0; v < grids_.size(); ++v) {
-      BFA_CHECK(grids_[v].rows >= 1 && grids_[v].cols >= 1, "view ", v, " has grid ",
-                grids_[v].rows, "x", grids_[v].cols, " but both sides must be >= 1");
-      offsets_.push_back(offsets_.back() + grids_[v].size());
+      const Grid& g = grids_[v];
+      BFA_CHECK(g.rows >= 1 && g.cols >= 1, "view ", v, " has grid ", g.rows, "x", g.cols,
+                " but both sides must be >= 1");
+      BFA_CHECK(g.rows <= kMaxGridSide && g.cols <= kMaxGridSide, "view ", v, " has grid ",
+                g.rows, "x", g.cols, " but a side may be at most kMaxGridSide = ", kMaxGridSide);
+      // Both sides <= 2^16: N_v = H·W fits; the running sum is checked.
+      offsets_.push_back(
+          detail::checked_add(offsets_.back(), g.size(), "N (the tokens of all views)",
+                              kMaxTokens, "kMaxTokens"));
     }
   }
   ViewLayout(std::initializer_list<Grid> grids) : ViewLayout(std::vector<Grid>(grids)) {}
@@ -54,6 +64,7 @@ class ViewLayout {
   /// V identical grids of H x W (pi0: uniform(3, 16, 16); RDT: uniform(3, 27, 27)).
   static ViewLayout uniform(Index views, Index rows, Index cols) {
     BFA_CHECK(views >= 1, "a layout needs at least one view (V=", views, ")");
+    detail::check_limit(views, kMaxViews, "the layout's views V", "kMaxViews");
     return ViewLayout(std::vector<Grid>(static_cast<std::size_t>(views), Grid{rows, cols}));
   }
 

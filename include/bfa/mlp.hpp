@@ -17,7 +17,9 @@
 #include <vector>
 
 #include "bfa/detail/gemm.hpp"
+#include "bfa/detail/checked.hpp"
 #include "bfa/error.hpp"
+#include "bfa/limits.hpp"
 #include "bfa/tensor.hpp"
 
 namespace bfa {
@@ -142,6 +144,9 @@ class Mlp {
       const Linear<Scalar>& l = layers_[k];
       BFA_CHECK(l.weight.rows() >= 1 && l.weight.cols() >= 1, "layer ", k, " has weight shape [",
                 l.weight.rows(), ", ", l.weight.cols(), "]; both must be >= 1");
+      BFA_CHECK(l.weight.rows() <= kMaxFeatures && l.weight.cols() <= kMaxFeatures, "layer ", k,
+                " has weight shape [", l.weight.rows(), ", ", l.weight.cols(),
+                "] but a width may be at most kMaxFeatures = ", kMaxFeatures);
       BFA_CHECK(l.bias.size() == l.weight.rows(), "layer ", k, " has ", l.weight.rows(),
                 " outputs but its bias has ", l.bias.size(), " entries");
       if (k + 1 < layers_.size()) {
@@ -168,6 +173,12 @@ class Mlp {
     for (std::size_t k = 0; k + 1 < widths.size(); ++k) {
       BFA_CHECK(widths[k] >= 1 && widths[k + 1] >= 1, "MLP width ", k, " or ", k + 1, " is < 1 (",
                 widths[k], ", ", widths[k + 1], ")");
+      BFA_CHECK(widths[k] <= kMaxFeatures && widths[k + 1] <= kMaxFeatures, "MLP width ", k,
+                " or ", k + 1, " (", widths[k], ", ", widths[k + 1],
+                ") is above kMaxFeatures = ", kMaxFeatures);
+      detail::checked_mul(detail::checked_mul(widths[k + 1], widths[k], "an MLP layer's weights"),
+                          Index(sizeof(Scalar)), "an MLP layer's weights in bytes",
+                          kMaxScratchBytes, "kMaxScratchBytes");
       Linear<Scalar> l;
       l.weight.resize(widths[k + 1], widths[k]);
       l.bias.resize(widths[k + 1]);
@@ -207,6 +218,10 @@ class Mlp {
     Workspace ws;
     ws.max_rows_ = max_rows;
     const Index h = max_hidden_width();
+    detail::checked_mul(detail::checked_mul(max_rows, std::max(h, in_features()),
+                                            "an MLP workspace (rows x width)"),
+                        Index(sizeof(Scalar)), "an MLP workspace in bytes", kMaxScratchBytes,
+                        "kMaxScratchBytes");
     ws.ping_.resize(max_rows, h);
     ws.pong_.resize(max_rows, h);
     ws.gemms_.resize(layers_.size());

@@ -12,11 +12,13 @@
 #include <type_traits>
 #include <vector>
 
+#include "bfa/detail/checked.hpp"
 #include "bfa/detail/in_use.hpp"
 #include "bfa/detail/thread_pool.hpp"
 #include "bfa/error.hpp"
 #include "bfa/heads.hpp"
 #include "bfa/layout.hpp"
+#include "bfa/limits.hpp"
 #include "bfa/mlp.hpp"
 #include "bfa/selection.hpp"
 #include "bfa/tensor.hpp"
@@ -130,8 +132,8 @@ void gather_rows(TokenMap<T> in, const Index* kept, Index k, MutableTokenMap<T> 
 /// Configuration of a Pruner. Paper defaults everywhere.
 struct PrunerOptions {
   SelectionOptions selection;  ///< α, β, SAW, strict
-  Index max_batch = 1;         ///< largest batch `prune_batch` will be given
-  Index threads = 1;           ///< team size for `prune_batch` (1: the caller only)
+  Index max_batch = 1;         ///< largest batch `prune_batch` will be given, in [1, kMaxBatch]
+  Index threads = 1;  ///< team size for `prune_batch` (1: the caller only), [1, kMaxThreads]
 };
 
 /// BFA++ token pruning with the two trained heads.
@@ -152,7 +154,8 @@ class Pruner {
   /// Validates the heads against the layout and options and allocates every buffer.
   /// @param heads   Intra-IP (D → 1) and Inter-IP (V·D_c → V); D_c = D means summaries
   ///                may be token means, otherwise CLS rows must be passed
-  /// @throws InvalidArgument naming the quantity and both values.
+  /// @throws InvalidArgument naming the quantity and both values, also for a size beyond
+  ///         its limit (bfa/limits.hpp): max_batch, threads, the batch's scratch.
   Pruner(Heads<Scalar> heads, const ViewLayout& layout, PrunerOptions options = {})
       : heads_(std::move(heads)), layout_(layout), options_(std::move(options)) {
     heads_.validate();
@@ -162,6 +165,17 @@ class Pruner {
     BFA_CHECK(heads_.all_finite(), "the heads hold a non-finite weight or bias");
     BFA_CHECK(options_.max_batch >= 1, "max_batch=", options_.max_batch, " must be >= 1");
     BFA_CHECK(options_.threads >= 1, "threads=", options_.threads, " must be >= 1");
+    detail::check_limit(options_.max_batch, kMaxBatch, "max_batch", "kMaxBatch");
+    detail::check_limit(options_.threads, kMaxThreads, "threads", "kMaxThreads");
+    // One selection per batch item: N intra and Ŝ scores, K indices, V counts and scores.
+    {
+      const Index N = layout.num_tokens(), V = layout.num_views();
+      const Index item = N * Index(2 * sizeof(Scalar) + sizeof(Index)) +
+                         V * Index(2 * sizeof(Index) + sizeof(Scalar));
+      detail::checked_mul(options_.max_batch, item,
+                          "the batch's selections in bytes (max_batch x bytes per observation)",
+                          kMaxScratchBytes, "kMaxScratchBytes");
+    }
     d_ = heads_.token_dim();
     dc_ = heads_.summary_dim();
     const Selector<Scalar> selector(layout_, options_.selection);
@@ -326,7 +340,7 @@ class Pruner {
   void run_one(Context& c, const T* tokens, Index stride, const T* cls, Index cls_stride,
                BasicSelection<Scalar>& result) {
     heads_.score(layout_, tokens, stride, cls, cls_stride, c.scores);
-    c.selector.select(c.scores.intra().data(), c.scores.inter().data(), result);
+    c.selector.select(detail::kUnguarded, c.scores.intra().data(), c.scores.inter().data(), result);
   }
 
   template <class T>

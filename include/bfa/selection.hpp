@@ -14,6 +14,7 @@
 #include <limits>
 #include <string>
 #include <type_traits>
+#include <utility>
 #include <vector>
 
 #include "bfa/detail/in_use.hpp"
@@ -128,6 +129,11 @@ class HierarchicalSelector {
   /// to T. That is exactly the top k under the tie rule, and it comes out ascending.
   void select(const double* refined, const double* inter, Index* kept, Index* kept_per_view) {
     const detail::UseGuard guard(busy_, "HierarchicalSelector::select", "HierarchicalSelector");
+    select(detail::kUnguarded, refined, inter, kept, kept_per_view);
+  }
+  /// `select` without the in-use check, for an owner that holds its own (Selector).
+  void select(detail::Unguarded, const double* refined, const double* inter, Index* kept,
+              Index* kept_per_view) noexcept {
     // Local stage: the keep_v best of each view, by (Ŝ desc, index asc); the survivors
     // come out view by view, ascending, with their global key F = S_inter·Ŝ.
     const Index V = layout_.num_views();
@@ -188,6 +194,13 @@ class HierarchicalSelector {
                        Index* kept, Index* kept_per_view) {
     const detail::UseGuard guard(busy_, "HierarchicalSelector::select_refining",
                                  "HierarchicalSelector");
+    select_refining(detail::kUnguarded, refined, inter, err, std::forward<Refine>(refine), kept,
+                    kept_per_view);
+  }
+  /// `select_refining` without the in-use check, for an owner that holds its own.
+  template <class Refine>
+  void select_refining(detail::Unguarded, double* refined, const double* inter, const double* err,
+                       Refine&& refine, Index* kept, Index* kept_per_view) noexcept {
     const Index V = layout_.num_views();
     Index m = 0;
     for (Index v = 0; v < V; ++v) {
@@ -431,6 +444,11 @@ class Selector {
   /// @throws NonFiniteError with options().strict and a non-finite score.
   void select(const Scalar* intra, const Scalar* inter, BasicSelection<Scalar>& out) {
     const detail::UseGuard guard(busy_, "Selector::select", "Selector");
+    select(detail::kUnguarded, intra, inter, out);
+  }
+  /// `select` without the in-use check, for an owner that holds its own (Pruner).
+  void select(detail::Unguarded, const Scalar* intra, const Scalar* inter,
+              BasicSelection<Scalar>& out) {
     BFA_CHECK(out.kept.size() == std::size_t(output_size()) && out.intra.size() == s_.size() &&
                   out.inter.size() == inter_.size(),
               "the result holds ", out.kept.size(), " indices and ", out.intra.size(),
@@ -468,7 +486,8 @@ class Selector {
     }
     if (!float_pass(out)) {
       saw_.apply(s_.data(), refined_.data());
-      selector_.select(refined_.data(), inter_.data(), out.kept.data(), out.kept_per_view.data());
+      selector_.select(detail::kUnguarded, refined_.data(), inter_.data(), out.kept.data(),
+                       out.kept_per_view.data());
     }
     Eigen::Map<Array>(out.refined.data(), N) =
         Eigen::Map<const Eigen::ArrayXd>(refined_.data(), N).template cast<Scalar>();
@@ -548,7 +567,7 @@ class Selector {
         }
       }
       selector_.select_refining(
-          refined_.data(), inter_.data(), err_.data(),
+          detail::kUnguarded, refined_.data(), inter_.data(), err_.data(),
           [this](const Index* g, Index count) { make_exact(g, count, /*normalized=*/true); },
           out.kept.data(), out.kept_per_view.data());
       return true;

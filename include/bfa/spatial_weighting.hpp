@@ -20,6 +20,7 @@
 
 #include "bfa/error.hpp"
 #include "bfa/layout.hpp"
+#include "bfa/limits.hpp"
 #include "bfa/tensor.hpp"
 
 namespace bfa {
@@ -101,12 +102,18 @@ class SpatialWeighting {
  public:
   SpatialWeighting() = default;
 
-  /// @throws InvalidArgument when ε is not finite and > 0.
+  /// @throws InvalidArgument when ε is not finite and > 0, or, with SAW on, when a view has
+  ///         more than kMaxSawViewTokens tokens (SAW costs N_v² per call).
   SpatialWeighting(const ViewLayout& layout, SawOptions options)
       : layout_(layout), options_(options) {
     BFA_CHECK(std::isfinite(options.eps) && options.eps > 0.0, "SAW eps=", options.eps,
               " but must be finite and > 0");
     if (!options_.enabled) return;
+    for (Index v = 0; v < layout.num_views(); ++v)
+      BFA_CHECK(layout.view_size(v) <= kMaxSawViewTokens, "view ", v, " has ",
+                layout.view_size(v), " tokens (", layout.grid(v).rows, "x", layout.grid(v).cols,
+                ") but SAW allows at most kMaxSawViewTokens = ", kMaxSawViewTokens,
+                " per view (its cost grows as N_v squared); turn SAW off for larger views");
     view_grid_.resize(std::size_t(layout.num_views()));
     for (Index v = 0; v < layout.num_views(); ++v) {
       const Grid g = layout.grid(v);

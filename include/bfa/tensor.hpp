@@ -12,6 +12,7 @@
 #include <cstdint>
 #include <type_traits>
 
+#include "bfa/detail/checked.hpp"
 #include "bfa/error.hpp"
 
 namespace bfa {
@@ -58,13 +59,21 @@ constexpr const char* element_name() {
 }
 
 namespace detail {
+/// The shape checks of a view: a non-negative shape, a stride >= cols, a non-null pointer
+/// when there is an element, and a span ((rows − 1)·row_stride + cols elements) whose
+/// bytes are addressable, so that no offset a kernel forms from the view overflows.
 template <class T>
 void check_view(const T* data, Index rows, Index cols, Index row_stride, const char* what) {
   BFA_CHECK(rows >= 0 && cols >= 0, what, " has a negative shape (", rows, " x ", cols, ")");
   BFA_CHECK(row_stride >= cols, what, " has row_stride=", row_stride, " but cols=", cols,
             " (the stride must be >= cols)");
-  BFA_CHECK(data != nullptr || rows * cols == 0, what, " is a null pointer with shape ", rows,
+  BFA_CHECK(data != nullptr || rows == 0 || cols == 0, what, " is a null pointer with shape ", rows,
             " x ", cols);
+  Index span = 0, bytes = 0;
+  BFA_CHECK(rows == 0 || (mul_fits(rows - 1, row_stride, span) && add_fits(span, cols, span) &&
+                          mul_fits(span, Index(sizeof(T)), bytes)),
+            what, " of ", rows, " x ", cols, " with row_stride=", row_stride,
+            " spans more bytes than a 64-bit address space holds");
 }
 }  // namespace detail
 

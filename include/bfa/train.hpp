@@ -32,6 +32,7 @@
 #include "bfa/error.hpp"
 #include "bfa/heads.hpp"
 #include "bfa/layout.hpp"
+#include "bfa/limits.hpp"
 #include "bfa/mlp.hpp"
 #include "bfa/tensor.hpp"
 
@@ -738,6 +739,7 @@ struct TrainOptions {
   /// @throws InvalidArgument when a value is out of its range.
   void validate() const {
     BFA_CHECK(epochs >= 0, "epochs=", epochs, " must be >= 0");
+    detail::check_limit(epochs, kMaxEpochs, "epochs", "kMaxEpochs");
     BFA_CHECK(batch_size >= 1, "batch_size=", batch_size, " must be >= 1");
     adam().validate();
     loss_weights().validate();

@@ -57,4 +57,12 @@ class UseGuard {
   UseFlag& flag_;
 };
 
+/// Tag of the overloads that skip the check, for an owner that holds its own guard
+/// around the call (a Selector around its HierarchicalSelector, a Pruner around its
+/// Selectors): one atomic per call, whatever the nesting.
+struct Unguarded {
+  explicit Unguarded() = default;
+};
+inline constexpr Unguarded kUnguarded{};
+
 }  // namespace bfa::detail
