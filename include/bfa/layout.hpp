@@ -51,12 +51,11 @@ class ViewLayout {
       const Grid& g = grids_[v];
       BFA_CHECK(g.rows >= 1 && g.cols >= 1, "view ", v, " has grid ", g.rows, "x", g.cols,
                 " but both sides must be >= 1");
-      BFA_CHECK(g.rows <= kMaxGridSide && g.cols <= kMaxGridSide, "view ", v, " has grid ",
-                g.rows, "x", g.cols, " but a side may be at most kMaxGridSide = ", kMaxGridSide);
+      BFA_CHECK(g.rows <= kMaxGridSide && g.cols <= kMaxGridSide, "view ", v, " has grid ", g.rows,
+                "x", g.cols, " but a side may be at most kMaxGridSide = ", kMaxGridSide);
       // Both sides <= 2^16: N_v = H·W fits; the running sum is checked.
-      offsets_.push_back(
-          detail::checked_add(offsets_.back(), g.size(), "N (the tokens of all views)",
-                              kMaxTokens, "kMaxTokens"));
+      offsets_.push_back(detail::checked_add(
+          offsets_.back(), g.size(), "N (the tokens of all views)", kMaxTokens, "kMaxTokens"));
     }
   }
   ViewLayout(std::initializer_list<Grid> grids) : ViewLayout(std::vector<Grid>(grids)) {}

@@ -16,8 +16,8 @@
 #include <unsupported/Eigen/SpecialFunctions>
 #include <vector>
 
-#include "bfa/detail/gemm.hpp"
 #include "bfa/detail/checked.hpp"
+#include "bfa/detail/gemm.hpp"
 #include "bfa/error.hpp"
 #include "bfa/limits.hpp"
 #include "bfa/tensor.hpp"
@@ -173,8 +173,8 @@ class Mlp {
     for (std::size_t k = 0; k + 1 < widths.size(); ++k) {
       BFA_CHECK(widths[k] >= 1 && widths[k + 1] >= 1, "MLP width ", k, " or ", k + 1, " is < 1 (",
                 widths[k], ", ", widths[k + 1], ")");
-      BFA_CHECK(widths[k] <= kMaxFeatures && widths[k + 1] <= kMaxFeatures, "MLP width ", k,
-                " or ", k + 1, " (", widths[k], ", ", widths[k + 1],
+      BFA_CHECK(widths[k] <= kMaxFeatures && widths[k + 1] <= kMaxFeatures, "MLP width ", k, " or ",
+                k + 1, " (", widths[k], ", ", widths[k + 1],
                 ") is above kMaxFeatures = ", kMaxFeatures);
       detail::checked_mul(detail::checked_mul(widths[k + 1], widths[k], "an MLP layer's weights"),
                           Index(sizeof(Scalar)), "an MLP layer's weights in bytes",

@@ -110,8 +110,8 @@ class SpatialWeighting {
               " but must be finite and > 0");
     if (!options_.enabled) return;
     for (Index v = 0; v < layout.num_views(); ++v)
-      BFA_CHECK(layout.view_size(v) <= kMaxSawViewTokens, "view ", v, " has ",
-                layout.view_size(v), " tokens (", layout.grid(v).rows, "x", layout.grid(v).cols,
+      BFA_CHECK(layout.view_size(v) <= kMaxSawViewTokens, "view ", v, " has ", layout.view_size(v),
+                " tokens (", layout.grid(v).rows, "x", layout.grid(v).cols,
                 ") but SAW allows at most kMaxSawViewTokens = ", kMaxSawViewTokens,
                 " per view (its cost grows as N_v squared); turn SAW off for larger views");
     view_grid_.resize(std::size_t(layout.num_views()));
