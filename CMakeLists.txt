@@ -17,7 +17,12 @@ option(BFA_BUILD_EXAMPLES "Build the examples" ${BFA_IS_TOP_LEVEL})
 option(BFA_BUILD_CLI "Build the bfa command-line tool" ${BFA_IS_TOP_LEVEL})
 option(BFA_INSTALL "Generate install rules" ${BFA_IS_TOP_LEVEL})
 option(BFA_NATIVE "Compile bfa and what links it with -O3 -march=native (opt-in)" OFF)
-option(BFA_WITH_BLAS "Run the head GEMMs through a CBLAS (OpenBLAS) instead of Eigen" OFF)
+# The head GEMMs: OpenBLAS picks its kernel for the CPU at run time (Debian builds it for
+# every x86-64 generation), so it is the default when found; Eigen's kernel is compiled
+# for the build's instruction set only.
+set(BFA_WITH_BLAS AUTO CACHE STRING
+    "Head GEMMs through OpenBLAS: AUTO (when found), ON (required), OFF (Eigen's kernel)")
+set_property(CACHE BFA_WITH_BLAS PROPERTY STRINGS AUTO ON OFF)
 option(BFA_BUILD_FUZZ "Build the libFuzzer harnesses (needs clang)" OFF)
 option(BFA_PYTHON "Build the Python module (pybind11, for /usr/bin/python3)" OFF)
 option(BFA_LIBTORCH "Build the LibTorch runtime example and its end-to-end benchmark" OFF)
@@ -31,6 +36,7 @@ set(CMAKE_CXX_EXTENSIONS OFF)
 list(APPEND CMAKE_MODULE_PATH "${PROJECT_SOURCE_DIR}/cmake")
 include(BfaDependencies)
 
+add_subdirectory(src/kernels)
 add_library(bfa
   src/version.cpp
   src/quality.cpp
@@ -43,9 +49,14 @@ add_library(bfa
   src/io/tokens.cpp
   src/io/weights.cpp
   src/instantiations.cpp
+  $<TARGET_OBJECTS:bfa_kernels>
 )
 add_library(bfa::bfa ALIAS bfa)
 target_compile_features(bfa PUBLIC cxx_std_17)
+# Eigen's alignment is part of the ABI (include/bfa/detail/abi.hpp): fixed at 64 bytes for
+# the library and for everything that links it, whatever instruction set each is built for.
+set(BFA_ABI_DEFINITIONS EIGEN_MAX_ALIGN_BYTES=64 EIGEN_MAX_STATIC_ALIGN_BYTES=64)
+target_compile_definitions(bfa PUBLIC ${BFA_ABI_DEFINITIONS})
 target_include_directories(bfa PUBLIC
   $<BUILD_INTERFACE:${PROJECT_SOURCE_DIR}/include>
   $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
@@ -57,7 +68,7 @@ set_target_properties(bfa PROPERTIES
   SOVERSION ${PROJECT_VERSION_MAJOR}
   POSITION_INDEPENDENT_CODE ON
   EXPORT_NAME bfa)
-if(BFA_WITH_BLAS)
+if(BFA_USE_BLAS)
   target_compile_definitions(bfa PUBLIC BFA_WITH_BLAS=1)
   target_link_libraries(bfa PUBLIC BLAS::BLAS)
 endif()

@@ -8,6 +8,8 @@
 
 #include <Eigen/Core>
 
+#include "bfa/detail/dispatch.hpp"
+
 namespace {
 
 // OpenBLAS's own queries, found at run time so that no BLAS header is needed (and so that
@@ -39,6 +41,7 @@ int main(int argc, char** argv) {
   benchmark::AddCustomContext("bfa_gemm", "eigen");
 #endif
   benchmark::AddCustomContext("eigen_simd", Eigen::SimdInstructionSetsInUse());
+  benchmark::AddCustomContext("bfa_isa", bfa::to_string(bfa::active_isa()));
   benchmark::AddCustomContext("blas_core", blas_core());
   benchmark::AddCustomContext("OPENBLAS_CORETYPE", env_or("OPENBLAS_CORETYPE", "(unset)"));
   benchmark::AddCustomContext("OPENBLAS_L2_SIZE", env_or("OPENBLAS_L2_SIZE", "(unset)"));

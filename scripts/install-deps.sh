@@ -4,7 +4,7 @@
 set -euo pipefail
 
 packages=(cmake g++ make libeigen3-dev nlohmann-json3-dev libcli11-dev libpng-dev
-          libgtest-dev libbenchmark-dev
+          libgtest-dev libbenchmark-dev libopenblas-dev
           python3-dev pybind11-dev libdlpack-dev python3-numpy python3-pytest python3-torch
           libtorch-dev "$@")
 missing=()

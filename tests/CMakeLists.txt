@@ -14,20 +14,32 @@ function(bfa_add_test name)
 endfunction()
 
 # Downstream use, both ways: add_subdirectory of the source tree, and find_package after
-# installing this build tree into a scratch prefix.
+# installing this build tree into a scratch prefix. Each also mixes instruction sets under
+# the sanitizers: the installed library (this build's flags, baseline by default) linked
+# from a -march=native program, and a -march=native library (added from source) linked
+# from a baseline program; the ABI must not depend on either side's flags.
+include(CheckCXXCompilerFlag)
+check_cxx_compiler_flag(-march=native BFA_HAS_MARCH_NATIVE)
 option(BFA_CONSUMER_TESTS "Build a consumer project against bfa as part of the suite" ON)
 if(BFA_CONSUMER_TESTS)
   set(consumer_src ${CMAKE_CURRENT_SOURCE_DIR}/cmake/consumer)
   set(consumer_work ${CMAKE_CURRENT_BINARY_DIR}/consumer)
+  set(consumer_asan "-fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer")
+  set(consumer_native "")
+  if(BFA_HAS_MARCH_NATIVE)
+    set(consumer_native "-march=native")
+  endif()
   add_test(NAME consumer.add_subdirectory
            COMMAND ${CMAKE_COMMAND} -DMODE=subdirectory -DSOURCE=${consumer_src}
                    -DWORK=${consumer_work}/subdirectory -DBFA_SOURCE_DIR=${PROJECT_SOURCE_DIR}
+                   "-DFLAGS=${consumer_asan}" "-DLIB_FLAGS=${consumer_native}"
                    -P ${CMAKE_CURRENT_SOURCE_DIR}/cmake/run_consumer.cmake)
   add_test(NAME consumer.install
            COMMAND ${CMAKE_COMMAND} --install ${PROJECT_BINARY_DIR} --prefix ${consumer_work}/prefix)
   add_test(NAME consumer.find_package
            COMMAND ${CMAKE_COMMAND} -DMODE=package -DSOURCE=${consumer_src}
                    -DWORK=${consumer_work}/package -DPREFIX=${consumer_work}/prefix
+                   "-DFLAGS=${consumer_native} ${consumer_asan}"
                    -P ${CMAKE_CURRENT_SOURCE_DIR}/cmake/run_consumer.cmake)
   set_tests_properties(consumer.install PROPERTIES FIXTURES_SETUP bfa_installed)
   set_tests_properties(consumer.find_package PROPERTIES FIXTURES_REQUIRED bfa_installed)
@@ -39,9 +51,25 @@ bfa_add_test(bfa_io_tests safetensors_test.cpp)
 bfa_add_test(bfa_viz_tests viz_test.cpp)
 bfa_add_test(bfa_core_tests
   tensor_test.cpp mlp_test.cpp heads_test.cpp spatial_weighting_test.cpp selection_test.cpp
-  pruner_test.cpp)
+  pruner_test.cpp dispatch_test.cpp)
+# The core suite again on each forced kernel set (src/kernels/, BFA_ISA); the plain run
+# above takes the best set of the machine, and a set the machine lacks skips.
+foreach(isa baseline avx2)
+  gtest_discover_tests(bfa_core_tests DISCOVERY_MODE PRE_TEST TEST_PREFIX "${isa}."
+    PROPERTIES ENVIRONMENT "BFA_ISA=${isa};BFA_TEST_TMP=${CMAKE_CURRENT_BINARY_DIR}/tmp")
+endforeach()
 # Its own executable: it replaces the C allocator to count allocations.
+# The per-instruction-set kernel objects define nothing another object could share.
+if(CMAKE_NM)
+  add_test(NAME kernels.objects_are_isolated
+           COMMAND ${CMAKE_COMMAND} -DNM=${CMAKE_NM} "-DOBJECTS=$<TARGET_OBJECTS:bfa_kernels>"
+                   -P ${CMAKE_CURRENT_SOURCE_DIR}/cmake/check_kernel_objects.cmake)
+endif()
 bfa_add_test(bfa_alloc_tests alloc_test.cpp)
+foreach(isa baseline avx2)
+  gtest_discover_tests(bfa_alloc_tests DISCOVERY_MODE PRE_TEST TEST_PREFIX "${isa}."
+    PROPERTIES ENVIRONMENT "BFA_ISA=${isa}")
+endforeach()
 bfa_add_test(bfa_annotate_tests annotate_test.cpp)
 bfa_add_test(bfa_train_tests train_test.cpp)
 bfa_add_test(bfa_weights_tests weights_test.cpp)
@@ -61,17 +89,17 @@ endif()
 # this only their portable paths would be tested. It does not link the library: it has
 # its own instantiations, compiled alike (one instruction set per program: Eigen's
 # alignment depends on it).
-include(CheckCXXCompilerFlag)
-check_cxx_compiler_flag(-march=native BFA_HAS_MARCH_NATIVE)
 option(BFA_NATIVE_TESTS "Also build the vector-kernel tests with -march=native" ON)
 if(BFA_NATIVE_TESTS AND BFA_HAS_MARCH_NATIVE AND NOT BFA_NATIVE)
   add_executable(bfa_native_tests spatial_weighting_test.cpp selection_test.cpp heads_test.cpp
+                                  $<TARGET_OBJECTS:bfa_kernels>
                                   native_instantiations.cpp)
   target_include_directories(bfa_native_tests PRIVATE ${PROJECT_SOURCE_DIR}/include
                                                       ${CMAKE_CURRENT_SOURCE_DIR})
   target_link_libraries(bfa_native_tests PRIVATE Eigen3::Eigen Threads::Threads GTest::gtest
                                                  GTest::gtest_main bfa_project_options)
   # GCC 12 warns on uninitialised values inside its own AVX-512 intrinsics headers.
+  target_compile_definitions(bfa_native_tests PRIVATE ${BFA_ABI_DEFINITIONS})
   target_compile_options(bfa_native_tests PRIVATE -march=native -Wno-uninitialized
                                                  -Wno-maybe-uninitialized)
   gtest_discover_tests(bfa_native_tests DISCOVERY_MODE PRE_TEST TEST_PREFIX "native.")

@@ -2,7 +2,8 @@
 // configuration, at the pi0 shape (3 views x 16x16, D = 1152, hidden 256), where Eigen's
 // own product would allocate its packing buffers.
 //
-// Counting: tests/alloc_counter.hpp.
+// Counting: tests/alloc_counter.hpp. ctest runs it once per kernel set (BFA_ISA) and
+// the GEMM is the build's backend (OpenBLAS by default when found, else Eigen's kernel).
 
 #include <gtest/gtest.h>
 
@@ -10,6 +11,7 @@
 
 #include "alloc_counter.hpp"
 #include "bfa/pruner.hpp"
+#include "isa_environment.hpp"
 
 namespace bfa {
 namespace {

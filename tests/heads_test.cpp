@@ -4,6 +4,8 @@
 
 #include <gtest/gtest.h>
 
+#include <cmath>
+#include <limits>
 #include <random>
 
 namespace bfa {
@@ -37,8 +39,18 @@ void expect_scores_of_one_pass(const ViewLayout& layout, Index D, Activation act
   auto ws = heads.make_workspace(layout);
   heads.score(layout, t.data(), D, static_cast<const T*>(nullptr), 0, ws);
   ASSERT_EQ(ws.intra().size(), N);
+#ifdef BFA_WITH_BLAS
+  // OpenBLAS's kernels may round a row differently with the number of rows of the call
+  // (seen with its Haswell kernel and with its threads): a few ulps, not bits.
+  const double tol = 8 * double(std::numeric_limits<S>::epsilon());
+  for (Index i = 0; i < N; ++i)
+    ASSERT_NEAR(ws.intra()[i], want_intra[i], tol * (1 + std::abs(want_intra[i]))) << "row " << i;
+  for (Index v = 0; v < V; ++v)
+    ASSERT_NEAR(ws.inter()[v], want_inter[v], tol * (1 + std::abs(want_inter[v]))) << "view " << v;
+#else
   for (Index i = 0; i < N; ++i) ASSERT_EQ(ws.intra()[i], want_intra[i]) << "row " << i;
   for (Index v = 0; v < V; ++v) ASSERT_EQ(ws.inter()[v], want_inter[v]) << "view " << v;
+#endif
 }
 
 TEST(Heads, ScoresAreThoseOfOnePassOverAllRows) {

@@ -72,18 +72,15 @@ TEST(SpatialWeighting, MatchesDoubleSumOnRandomGrids) {
 }
 
 // R[n] of one view as docs/semantics.md defines it: summed from 0 over the sources in
-// ascending raster order, with the same precomputed 1/(d + eps), the multiply-add fused
-// exactly when the library's vector code fuses it (EIGEN_VECTORIZE_FMA).
+// ascending raster order, with the same precomputed 1/(d + eps), each product rounded and
+// then added (never fused, on every instruction set).
 double raster_sum(Grid g, const double* s, Index n, double eps) {
   double acc = 0.0;
   for (Index i = 0; i < g.size(); ++i) {
     const double dr = double(n / g.cols - i / g.cols), dc = double(n % g.cols - i % g.cols);
     const double k = 1.0 / (std::sqrt(dr * dr + dc * dc) + eps);
-#ifdef EIGEN_VECTORIZE_FMA
-    acc = std::fma(s[i], k, acc);
-#else
-    acc = acc + s[i] * k;
-#endif
+    volatile double p = s[i] * k;  // volatile: never contracted into an fma
+    acc = acc + p;
   }
   return acc;
 }

@@ -11,6 +11,7 @@
 #include <type_traits>
 #include <vector>
 
+#include "bfa/detail/dispatch.hpp"
 #include "bfa/error.hpp"
 #include "bfa/layout.hpp"
 #include "bfa/mlp.hpp"
@@ -24,67 +25,17 @@ namespace detail {
 inline constexpr Index kHeadChunkRows = 1024;
 }  // namespace detail
 
-// Eigen's packet types carry alignment attributes that GCC drops (harmlessly) when they
-// are template arguments; Eigen's own headers are system headers and stay quiet.
-#if defined(__GNUC__) && !defined(__clang__)
-#pragma GCC diagnostic push
-#pragma GCC diagnostic ignored "-Wignored-attributes"
-#endif
 namespace detail {
-/// sum[d] += rows[i, d] for i = 0..count, each column in ascending row order.
-///
-/// Blocked so that the partial sums of 8 packets of columns stay in registers across a
-/// chunk of 16 rows (instead of a load and a store of `sum` per row and packet), which
-/// makes the pass as fast as the memory stream it is. The partial sums go through `sum`
-/// between chunks, so the bits are those of the plain loop `for (i) sum += row i`, and
-/// summing a range in several calls gives the bits of one call.
+/// sum[d] += rows[i, d] for i = 0..count, each column in ascending row order: the bits of
+/// the plain loop `for (i) sum += row i`, and summing a range in several calls gives the
+/// bits of one call. Blocked so that the partial sums of 8 packets of columns stay in
+/// registers across 16 rows; the kernel set is chosen at run time (src/kernels/).
 template <class Scalar>
-void add_rows(const Scalar* rows, Index count, Index row_stride, Index dim, Scalar* sum) noexcept {
-  using Packet = typename Eigen::internal::packet_traits<Scalar>::type;
-  constexpr Index P = Eigen::internal::packet_traits<Scalar>::size;
-  constexpr Index kRows = 16;  // rows per chunk: 16 rows of 1152 floats are 72 KB
-  using Eigen::internal::padd;
-  using Eigen::internal::ploadu;
-  using Eigen::internal::pstoreu;
-  Scalar* c = sum;
-  for (Index i0 = 0; i0 < count; i0 += kRows) {
-    const Index i1 = std::min(count, i0 + kRows);
-    Index d = 0;
-    for (; d + 8 * P <= dim; d += 8 * P) {
-      Packet a0 = ploadu<Packet>(c + d), a1 = ploadu<Packet>(c + d + P),
-             a2 = ploadu<Packet>(c + d + 2 * P), a3 = ploadu<Packet>(c + d + 3 * P),
-             a4 = ploadu<Packet>(c + d + 4 * P), a5 = ploadu<Packet>(c + d + 5 * P),
-             a6 = ploadu<Packet>(c + d + 6 * P), a7 = ploadu<Packet>(c + d + 7 * P);
-      for (Index i = i0; i < i1; ++i) {
-        const Scalar* r = rows + i * row_stride + d;
-        a0 = padd(a0, ploadu<Packet>(r));
-        a1 = padd(a1, ploadu<Packet>(r + P));
-        a2 = padd(a2, ploadu<Packet>(r + 2 * P));
-        a3 = padd(a3, ploadu<Packet>(r + 3 * P));
-        a4 = padd(a4, ploadu<Packet>(r + 4 * P));
-        a5 = padd(a5, ploadu<Packet>(r + 5 * P));
-        a6 = padd(a6, ploadu<Packet>(r + 6 * P));
-        a7 = padd(a7, ploadu<Packet>(r + 7 * P));
-      }
-      pstoreu(c + d, a0);
-      pstoreu(c + d + P, a1);
-      pstoreu(c + d + 2 * P, a2);
-      pstoreu(c + d + 3 * P, a3);
-      pstoreu(c + d + 4 * P, a4);
-      pstoreu(c + d + 5 * P, a5);
-      pstoreu(c + d + 6 * P, a6);
-      pstoreu(c + d + 7 * P, a7);
-    }
-    for (; d + P <= dim; d += P) {
-      Packet a = ploadu<Packet>(c + d);
-      for (Index i = i0; i < i1; ++i) a = padd(a, ploadu<Packet>(rows + i * row_stride + d));
-      pstoreu(c + d, a);
-    }
-    for (; d < dim; ++d) {
-      Scalar a = c[d];
-      for (Index i = i0; i < i1; ++i) a += rows[i * row_stride + d];
-      c[d] = a;
-    }
+void add_rows(const Scalar* rows, Index count, Index row_stride, Index dim, Scalar* sum) {
+  if constexpr (std::is_same_v<Scalar, float>) {
+    kernels().add_rows_float(rows, count, row_stride, dim, sum);
+  } else {
+    kernels().add_rows_double(rows, count, row_stride, dim, sum);
   }
 }
 }  // namespace detail
@@ -133,9 +84,6 @@ void mean_summaries(const ViewLayout& layout, const Scalar* tokens, Index row_st
   means.add(tokens, row_stride, 0, layout.num_tokens());
   means.finish();
 }
-#if defined(__GNUC__) && !defined(__clang__)
-#pragma GCC diagnostic pop
-#endif
 
 /// Intra-IP and Inter-IP, as trained next to the policy.
 template <class Scalar>

@@ -13,9 +13,11 @@
 #include <random>
 #include <string>
 #include <string_view>
+#include <type_traits>
 #include <unsupported/Eigen/SpecialFunctions>
 #include <vector>
 
+#include "bfa/detail/dispatch.hpp"
 #include "bfa/detail/gemm.hpp"
 #include "bfa/error.hpp"
 #include "bfa/tensor.hpp"
@@ -246,10 +248,7 @@ class Mlp {
         activate_and_dot(o, layers_[k + 1], y, y_stride);
         return;
       }
-      if (!last) {
-        auto a = o.array();
-        activate_inplace(activation_, a);
-      }
+      if (!last) activate_hidden(o);
       in = out;
       in_stride = out_stride;
     }
@@ -275,6 +274,26 @@ class Mlp {
   }
 
  private:
+  // The activation in place on rows of a hidden layer: GELU in float on the kernel set
+  // chosen at run time (detail::Kernels::gelu_float, the same bits on every set), the
+  // others through Eigen (activate_inplace).
+  template <class Rows>
+  void activate_hidden(Rows& h) const noexcept {
+    if constexpr (std::is_same_v<Scalar, float>) {
+      if (activation_ == Activation::gelu) {
+        const auto gelu = detail::kernels().gelu_float;
+        if (h.outerStride() == h.cols()) {
+          gelu(h.data(), h.rows() * h.cols());
+        } else {
+          for (Index i = 0; i < h.rows(); ++i) gelu(h.data() + i * h.outerStride(), h.cols());
+        }
+        return;
+      }
+    }
+    auto a = h.array();
+    activate_inplace(activation_, a);
+  }
+
   // y[i] = b + w · act(h[i]) for every row i of h: the last layer, with one output.
   void activate_and_dot(RowMap<Scalar>& h, const Linear<Scalar>& l, Scalar* y,
                         Index y_stride) const noexcept {
@@ -283,8 +302,7 @@ class Mlp {
     const Scalar b = l.bias[0];
     for (Index r0 = 0; r0 < h.rows(); r0 += kBlock) {
       auto block = h.middleRows(r0, std::min(kBlock, h.rows() - r0));
-      auto a = block.array();
-      activate_inplace(activation_, a);
+      activate_hidden(block);
       for (Index i = 0; i < block.rows(); ++i) y[(r0 + i) * y_stride] = b + block.row(i).dot(w);
     }
   }

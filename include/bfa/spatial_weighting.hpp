@@ -14,15 +14,41 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdlib>
+#include <new>
 #include <string_view>
 #include <type_traits>
 #include <vector>
 
+#include "bfa/detail/dispatch.hpp"
 #include "bfa/error.hpp"
 #include "bfa/layout.hpp"
 #include "bfa/tensor.hpp"
 
 namespace bfa {
+
+namespace detail {
+/// Allocates on 64-byte boundaries (a cache line, the widest packet), whatever Eigen's
+/// alignment is in this translation unit.
+template <class T>
+struct CacheAlignedAllocator {
+  using value_type = T;
+  CacheAlignedAllocator() = default;
+  template <class U>
+  CacheAlignedAllocator(const CacheAlignedAllocator<U>&) noexcept {}
+  T* allocate(std::size_t n) {
+    return static_cast<T*>(::operator new(n * sizeof(T), std::align_val_t(64)));
+  }
+  void deallocate(T* p, std::size_t) noexcept { ::operator delete(p, std::align_val_t(64)); }
+  template <class U>
+  bool operator==(const CacheAlignedAllocator<U>&) const noexcept {
+    return true;
+  }
+  template <class U>
+  bool operator!=(const CacheAlignedAllocator<U>&) const noexcept {
+    return false;
+  }
+};
+}  // namespace detail
 
 /// How R is mapped to Ŝ over the N_v tokens of each view.
 enum class Normalization {
@@ -103,7 +129,7 @@ class SpatialWeighting {
 
   /// @throws InvalidArgument when ε is not finite and > 0.
   SpatialWeighting(const ViewLayout& layout, SawOptions options)
-      : layout_(layout), options_(options) {
+      : layout_(layout), options_(options), kernels_(&detail::kernels()) {
     BFA_CHECK(std::isfinite(options.eps) && options.eps > 0.0, "SAW eps=", options.eps,
               " but must be finite and > 0");
     if (!options_.enabled) return;
@@ -112,7 +138,7 @@ class SpatialWeighting {
       const Grid g = layout.grid(v);
       std::size_t t = 0;
       while (t < grids_.size() && grids_[t].grid != g) ++t;
-      if (t == grids_.size()) grids_.push_back(make_grid_kernels(g, options_.eps));
+      if (t == grids_.size()) grids_.push_back(make_grid_kernels(g, options_.eps, *kernels_));
       grids_[t].views.push_back(v);
       view_grid_[std::size_t(v)] = t;
     }
@@ -122,12 +148,14 @@ class SpatialWeighting {
   const ViewLayout& layout() const noexcept { return layout_; }
 
   /// R of view v (Eq. 3) from its N_v scores; `s` and `r` hold N_v entries, raster order.
-  /// Each R[n] is summed over sources in ascending raster order, starting from 0: the
-  /// same additions in the same order as the double loop, so the same bits. Allocation-free.
+  /// Each R[n] is summed over sources in ascending raster order, starting from 0, each
+  /// product rounded and then added (no fused multiply-add, on every instruction set):
+  /// the same additions in the same order as the double loop, so the same bits.
+  /// Allocation-free.
   void weigh(Index v, const double* s, double* r) const noexcept {
     const double* src[1] = {s};
     double* dst[1] = {r};
-    Kernel<double>::template weigh_views<1>(grids_[view_grid_[std::size_t(v)]].d, src, dst);
+    kernels_->saw_double(view(grids_[view_grid_[std::size_t(v)]].d), 1, src, dst);
   }
 
   /// Ŝ for all views: SAW (unless disabled) then the normalisation, view by view.
@@ -163,24 +191,16 @@ class SpatialWeighting {
       Index e = j + 1;  // a run of tokens on the same grid, at most 8
       while (e < count && e - j < 8 && view_grid_[std::size_t(layout_.view_of(g[e]))] == grid) ++e;
       const GridKernels& k = grids_[grid];
-      switch (e - j) {
-        case 8:
-        case 7:
-        case 6:
-        case 5:
-          exact_block<8>(k, s, g + j, e - j, out + j);
-          break;
-        case 4:
-        case 3:
-          exact_block<4>(k, s, g + j, e - j, out + j);
-          break;
-        case 2:
-          exact_block<2>(k, s, g + j, 2, out + j);
-          break;
-        default:
-          exact_block<1>(k, s, g + j, 1, out + j);
-          break;
+      const double* src[8];
+      Index tr[8], tc[8];
+      for (Index q = j; q < e; ++q) {
+        const Index v = layout_.view_of(g[q]), n = g[q] - layout_.offset(v);
+        src[q - j] = s + layout_.offset(v);
+        tr[q - j] = n / k.grid.cols;
+        tc[q - j] = n % k.grid.cols;
       }
+      kernels_->saw_exact(k.mirror.data(), k.grid.rows, k.grid.cols, src, tr, tc, int(e - j),
+                          out + j);
       j = e;
     }
   }
@@ -208,19 +228,19 @@ class SpatialWeighting {
  private:
   static constexpr int kMaxViews = 6;  // views of one grid weighed in one pass
 
-  // The targets of a view are covered by tiles of TR rows x TC columns (TR·TC = lanes,
-  // the shape that wastes the fewest lanes on this grid); one packet holds one tile.
-  // For a tile whose top-left target is (rt, ct) and a source (rs, cs), the packet of
-  // kernel values depends on the offset (rt − rs, ct − cs) only: `windows` holds one
-  // aligned packet per offset, (2H − 1)·(2W − 1) of them, so the kernel's loads are
-  // aligned and shared by every view of the grid.
+  // The targets of a view are covered by tiles of TR rows x TC columns (TR·TC = lanes of
+  // the kernel set's packet, the shape that wastes the fewest lanes on this grid); one
+  // packet holds one tile. For a tile whose top-left target is (rt, ct) and a source
+  // (rs, cs), the packet of kernel values depends on the offset (rt − rs, ct − cs) only:
+  // `windows` holds one aligned packet per offset, (2H − 1)·(2W − 1) of them, so the
+  // kernel's loads are aligned and shared by every view of the grid. The lanes are the
+  // run-time kernel set's (src/kernels/), not this translation unit's.
   template <class T>
   struct Table {
-    static constexpr int kLanes = Eigen::internal::packet_traits<T>::size;
     Grid grid;
-    int tile_rows = 1, tile_cols = kLanes;
+    int lanes = 1, tile_rows = 1, tile_cols = 1;
     Index tiles_down = 0, tiles_across = 0;
-    std::vector<T, Eigen::aligned_allocator<T>> windows;
+    std::vector<T, detail::CacheAlignedAllocator<T>> windows;
   };
 
   struct GridKernels {
@@ -232,6 +252,12 @@ class SpatialWeighting {
     std::vector<Index> views;     // the views of the layout on this grid
   };
 
+  template <class T>
+  static detail::SawTable<T> view(const Table<T>& t) noexcept {
+    return {t.windows.data(), t.grid.rows,  t.grid.cols,   t.tile_rows,
+            t.tile_cols,      t.tiles_down, t.tiles_across};
+  }
+
   // The kernel value at an offset: the one formula every path uses, so every path
   // multiplies by the same double.
   static double kernel_value(Index dr, Index dc, double eps) noexcept {
@@ -240,10 +266,11 @@ class SpatialWeighting {
   }
 
   template <class T>
-  static Table<T> make_table(Grid g, double eps) {
-    constexpr int lanes = Table<T>::kLanes;
+  static Table<T> make_table(Grid g, double eps, int lanes) {
     Table<T> t;
     t.grid = g;
+    t.lanes = lanes;
+    t.tile_cols = lanes;
     Index best = -1;
     for (int tr = lanes; tr >= 1; tr /= 2) {  // prefer wide tiles on equal waste
       const int tc = lanes / tr;
@@ -269,11 +296,11 @@ class SpatialWeighting {
     return t;
   }
 
-  static GridKernels make_grid_kernels(Grid g, double eps) {
+  static GridKernels make_grid_kernels(Grid g, double eps, const detail::Kernels& kern) {
     GridKernels k;
     k.grid = g;
-    k.d = make_table<double>(g, eps);
-    k.f = make_table<float>(g, eps);
+    k.d = make_table<double>(g, eps, kern.lanes_double);
+    k.f = make_table<float>(g, eps, kern.lanes_float);
     const Index span = 2 * g.cols - 1;
     k.mirror.resize(std::size_t(g.rows * span));
     for (Index dr = 0; dr < g.rows; ++dr)
@@ -284,7 +311,7 @@ class SpatialWeighting {
     std::vector<double> sums(ones.size());
     const double* src[1] = {ones.data()};
     double* dst[1] = {sums.data()};
-    Kernel<double>::template weigh_views<1>(k.d, src, dst);
+    kern.saw_double(view(k.d), 1, src, dst);
     k.max_kernel_sum = *std::max_element(sums.begin(), sums.end());
     return k;
   }
@@ -293,7 +320,6 @@ class SpatialWeighting {
   template <class T>
   void weigh_all(const T* s, T* r) const noexcept {
     for (const GridKernels& k : grids_) {
-      const Table<T>& t = table<T>(k);
       const std::size_t nv = k.views.size();
       for (std::size_t first = 0; first < nv; first += kMaxViews) {
         const T* src[kMaxViews];
@@ -304,175 +330,17 @@ class SpatialWeighting {
           src[j] = s + off;
           dst[j] = r + off;
         }
-        Kernel<T>::dispatch_views(t, count, src, dst);
+        if constexpr (std::is_same_v<T, double>)
+          kernels_->saw_double(view(k.d), int(count), src, dst);
+        else
+          kernels_->saw_float(view(k.f), int(count), src, dst);
       }
     }
   }
-
-  template <class T>
-  static const Table<T>& table(const GridKernels& k) noexcept {
-    if constexpr (std::is_same_v<T, double>)
-      return k.d;
-    else
-      return k.f;
-  }
-
-  // `count` ≤ NB tokens on one grid summed side by side (independent chains hide the
-  // latency of the multiply-adds; unused chains repeat the first token), each exactly as
-  // the packet kernel sums its lane: source (rs, cs) meets target (rt, ct) through entry
-  // cs − ct + W − 1 of mirrored row |rt − rs|.
-  template <int NB>
-  void exact_block(const GridKernels& k, const double* s, const Index* g, Index count,
-                   double* out) const noexcept {
-    const Index w = k.grid.cols, span = 2 * w - 1;
-    const double* src[NB];
-    Index tr[NB], tc[NB];
-    double acc[NB];
-    for (int j = 0; j < NB; ++j) {
-      const Index t = g[j < count ? j : 0];
-      const Index v = layout_.view_of(t), n = t - layout_.offset(v);
-      src[j] = s + layout_.offset(v);
-      tr[j] = n / w;
-      tc[j] = n % w;
-      acc[j] = 0.0;
-    }
-    for (Index rs = 0; rs < k.grid.rows; ++rs) {
-      const double* row[NB];
-      for (int j = 0; j < NB; ++j)
-        row[j] = k.mirror.data() + std::abs(tr[j] - rs) * span + (w - 1) - tc[j];
-      const Index first = rs * w;
-      for (Index cs = 0; cs < w; ++cs)
-        for (int j = 0; j < NB; ++j) {
-#ifdef EIGEN_VECTORIZE_FMA
-          acc[j] = std::fma(src[j][first + cs], row[j][cs], acc[j]);
-#else
-          acc[j] = acc[j] + src[j][first + cs] * row[j][cs];
-#endif
-        }
-    }
-    for (Index j = 0; j < count; ++j) out[j] = acc[j];
-  }
-
-  // The tiled kernel in T (double for the contract's R, float for the fast first pass).
-  template <class T>
-  struct Kernel {
-    using Packet = typename Eigen::internal::packet_traits<T>::type;
-    static constexpr int kLanes = Table<T>::kLanes;
-    // Accumulators kept in registers: three quarters of the vector registers (24 of
-    // AVX-512's 32), the rest hold the broadcast scores.
-    static constexpr int kSums = EIGEN_ARCH_DEFAULT_NUMBER_OF_REGISTERS * 3 / 4;
-
-    static void dispatch_views(const Table<T>& t, std::size_t count, const T* const* src,
-                               T* const* dst) noexcept {
-      switch (count) {
-        case 1:
-          return weigh_views<1>(t, src, dst);
-        case 2:
-          return weigh_views<2>(t, src, dst);
-        case 3:
-          return weigh_views<3>(t, src, dst);
-        case 4:
-          return weigh_views<4>(t, src, dst);
-        case 5:
-          return weigh_views<5>(t, src, dst);
-        default:
-          return weigh_views<6>(t, src, dst);
-      }
-    }
-
-    // All tiles of VS views of one grid, NT tiles (each for all VS views) at a time.
-    // More than 8 tiles at once spreads the loads over more of the window table than the
-    // L1 cache keeps (measured: one 27x27 view is 1.7x slower with 16 tiles than with 8).
-    template <int VS>
-    static void weigh_views(const Table<T>& t, const T* const* src, T* const* dst) noexcept {
-      constexpr int nt = std::clamp(kSums / VS, 1, 8);
-      weigh_tiles<VS, nt>(t, src, dst, 0);
-    }
-
-    // Tiles [first, end) in runs of NT, the rest in runs of NT/2, ...
-    template <int VS, int NT>
-    static void weigh_tiles(const Table<T>& t, const T* const* src, T* const* dst,
-                            Index first) noexcept {
-      const Index end = t.tiles_down * t.tiles_across;
-      for (; first + NT <= end; first += NT) weigh_run<VS, NT>(t, src, dst, first);
-      if constexpr (NT > 1) weigh_tiles<VS, NT / 2>(t, src, dst, first);
-    }
-
-    // Tiles [first, first + NT) (raster order of tiles) of VS views. Source i = (rs, cs),
-    // in ascending raster order, meets tile j through the window at offset
-    // (rt_j − rs, ct_j − cs): the same pointer step for every tile.
-    template <int VS, int NT>
-    static void weigh_run(const Table<T>& t, const T* const* src, T* const* dst,
-                          Index first) noexcept {
-      namespace ei = Eigen::internal;
-      const Index h = t.grid.rows, w = t.grid.cols, span = 2 * w - 1;
-      const T* base[NT];
-      Index rt[NT], ct[NT];
-      for (int j = 0; j < NT; ++j) {
-        rt[j] = (first + j) / t.tiles_across * t.tile_rows;
-        ct[j] = (first + j) % t.tiles_across * t.tile_cols;
-        base[j] = t.windows.data() + ((rt[j] + h - 1) * span + ct[j] + w - 1) * kLanes;
-      }
-      // In double, each lane is one running sum over all sources (the contract's order).
-      // In float (only a first pass, see weigh_float), each source row is summed into a
-      // fresh register and added to a total at the row's end: the rounding error then
-      // grows with W + H instead of W·H (float_error_bound), at one add per row.
-      constexpr bool kRowSums = std::is_same_v<T, float>;
-      Packet acc[NT][VS], total[NT][VS];
-      for (int j = 0; j < NT; ++j)
-        for (int v = 0; v < VS; ++v) acc[j][v] = total[j][v] = ei::pset1<Packet>(T(0));
-      for (Index rs = 0; rs < h; ++rs) {
-        const Index row = rs * span * kLanes;
-        for (Index cs = 0; cs < w; ++cs) {
-          const Index step = row + cs * kLanes, i = rs * w + cs;
-          Packet b[VS];
-          for (int v = 0; v < VS; ++v) b[v] = ei::pset1<Packet>(src[v][i]);
-          for (int j = 0; j < NT; ++j) {
-            Packet k = ei::pload<Packet>(base[j] - step);
-            keep_in_register(k);
-            for (int v = 0; v < VS; ++v) acc[j][v] = ei::pmadd(b[v], k, acc[j][v]);
-          }
-        }
-        if constexpr (kRowSums) {
-          for (int j = 0; j < NT; ++j)
-            for (int v = 0; v < VS; ++v) {
-              total[j][v] = ei::padd(total[j][v], acc[j][v]);
-              acc[j][v] = ei::pset1<Packet>(T(0));
-            }
-        }
-      }
-      for (int j = 0; j < NT; ++j)
-        for (int v = 0; v < VS; ++v)
-          store_tile(t, kRowSums ? total[j][v] : acc[j][v], rt[j], ct[j], dst[v]);
-    }
-
-    // Loads each window once into a register for all VS views. Left alone, GCC folds
-    // the load into every one of the VS multiply-adds, and 1.1 loads per multiply-add are
-    // more than the load ports sustain (3 views of 27x27 in double: 48 us against 37 us).
-    // The empty asm only tells the compiler the value may have changed; it emits nothing.
-    static void keep_in_register(Packet& k) noexcept {
-#if defined(__GNUC__) && (defined(__x86_64__) || defined(__i386__))
-      __asm__("" : "+v"(k));
-#else
-      (void)k;
-#endif
-    }
-
-    // The lanes of a tile that fall inside the grid, to their targets.
-    static void store_tile(const Table<T>& t, const Packet& acc, Index rt, Index ct,
-                           T* r) noexcept {
-      alignas(64) T lanes[kLanes];
-      Eigen::internal::pstore(lanes, acc);
-      const Index rows = std::min<Index>(t.tile_rows, t.grid.rows - rt);
-      const Index cols = std::min<Index>(t.tile_cols, t.grid.cols - ct);
-      for (Index a = 0; a < rows; ++a)
-        std::copy(lanes + a * t.tile_cols, lanes + a * t.tile_cols + cols,
-                  r + (rt + a) * t.grid.cols + ct);
-    }
-  };
 
   ViewLayout layout_;
   SawOptions options_;
+  const detail::Kernels* kernels_ = nullptr;  // the set the tables were built for
   std::vector<GridKernels> grids_;
   std::vector<std::size_t> view_grid_;
 };

@@ -12,6 +12,7 @@
 #include <cstdint>
 #include <type_traits>
 
+#include "bfa/detail/abi.hpp"
 #include "bfa/error.hpp"
 
 namespace bfa {

@@ -1,7 +1,9 @@
 # ctest driver of one consumer build: configure, build and run tests/cmake/consumer.
 # -DMODE=package|subdirectory -DSOURCE=... -DWORK=... [-DPREFIX=...] [-DBFA_SOURCE_DIR=...]
+# [-DFLAGS=<program flags>] [-DLIB_FLAGS=<library flags, subdirectory mode>]
 file(REMOVE_RECURSE ${WORK})
-set(args -S ${SOURCE} -B ${WORK} -DBFA_CONSUMER_MODE=${MODE} -DCMAKE_BUILD_TYPE=Debug)
+set(args -S ${SOURCE} -B ${WORK} -DBFA_CONSUMER_MODE=${MODE} -DCMAKE_BUILD_TYPE=Debug
+    "-DBFA_CONSUMER_FLAGS=${FLAGS}" "-DBFA_CONSUMER_LIB_FLAGS=${LIB_FLAGS}")
 if(MODE STREQUAL "package")
   list(APPEND args -DCMAKE_PREFIX_PATH=${PREFIX})
 else()

@@ -17,5 +17,6 @@ add_executable(fuzz_safetensors
 target_include_directories(fuzz_safetensors PRIVATE ${PROJECT_SOURCE_DIR}/include)
 target_link_libraries(fuzz_safetensors PRIVATE
   Eigen3::Eigen nlohmann_json::nlohmann_json bfa_project_options)
+target_compile_definitions(fuzz_safetensors PRIVATE ${BFA_ABI_DEFINITIONS})
 target_compile_options(fuzz_safetensors PRIVATE ${BFA_FUZZ_FLAGS})
 target_link_options(fuzz_safetensors PRIVATE ${BFA_FUZZ_FLAGS})

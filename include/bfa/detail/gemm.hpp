@@ -14,6 +14,9 @@
 
 #ifdef BFA_WITH_BLAS
 #include <cblas.h>
+// OpenBLAS's thread count (a process-wide setting), declared weak: present in every
+// OpenBLAS, absent from other CBLAS libraries.
+extern "C" void openblas_set_num_threads(int) __attribute__((weak));
 #endif
 
 #include "bfa/tensor.hpp"
@@ -43,7 +46,11 @@ class LayerGemm {
     rows_ = rows;
     out_ = out;
     in_ = in;
-#ifndef BFA_WITH_BLAS
+#ifdef BFA_WITH_BLAS
+    // One thread inside each GEMM: OpenBLAS's threaded split rounds differently from its
+    // single-thread kernel, and prune_batch runs its own team (docs/performance.md).
+    if (openblas_set_num_threads != nullptr) openblas_set_num_threads(1);
+#else
     blocking_ = std::make_unique<Blocking>(rows, out, in, 1, true);
     blocking_->allocateAll();
 #endif

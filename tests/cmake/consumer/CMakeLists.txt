@@ -1,13 +1,22 @@
 # A downstream project, built by the consumer tests in both ways a user can take bfa:
 # find_package after `cmake --install`, or add_subdirectory of the source tree.
+# BFA_CONSUMER_FLAGS: extra compile and link flags of the program (e.g. -march=native,
+# sanitizers); BFA_CONSUMER_LIB_FLAGS: extra compile flags of the library itself
+# (subdirectory mode only): the two may target different instruction sets.
 cmake_minimum_required(VERSION 3.16)
 project(bfa_consumer LANGUAGES CXX)
 
 set(BFA_CONSUMER_MODE "package" CACHE STRING "package | subdirectory")
+set(BFA_CONSUMER_FLAGS "" CACHE STRING "extra flags of the consumer program")
+set(BFA_CONSUMER_LIB_FLAGS "" CACHE STRING "extra compile flags of bfa (subdirectory mode)")
 if(BFA_CONSUMER_MODE STREQUAL "subdirectory")
   add_subdirectory(${BFA_SOURCE_DIR} bfa)
   if(TARGET bfa_core_tests OR TARGET bfa_cli)
     message(FATAL_ERROR "bfa as a subproject must not add its tests or CLI to the parent")
+  endif()
+  if(BFA_CONSUMER_LIB_FLAGS)
+    separate_arguments(lib_flags UNIX_COMMAND "${BFA_CONSUMER_LIB_FLAGS}")
+    target_compile_options(bfa PRIVATE ${lib_flags})
   endif()
 else()
   find_package(bfa 0.1 CONFIG REQUIRED)
@@ -15,3 +24,8 @@ endif()
 
 add_executable(consumer main.cpp)
 target_link_libraries(consumer PRIVATE bfa::bfa)
+if(BFA_CONSUMER_FLAGS)
+  separate_arguments(flags UNIX_COMMAND "${BFA_CONSUMER_FLAGS}")
+  target_compile_options(consumer PRIVATE ${flags})
+  target_link_options(consumer PRIVATE ${flags})
+endif()

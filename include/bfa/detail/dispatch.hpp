@@ -1,0 +1,96 @@
+#pragma once
+/// @file detail/dispatch.hpp
+/// Run-time choice of the hot kernels' instruction set.
+///
+/// The SAW sums (double and float), the exact recomputation of single targets, the
+/// partition rounds of the k-th largest, the per-view row sums and the heads' GELU (float)
+/// are compiled three
+/// times in src/kernels/ (baseline x86-64, AVX2 + FMA, AVX-512) and one set is chosen
+/// once, from the CPU, at the first call: the default build is as fast as one compiled
+/// with -march=native for these kernels, whatever flags the library or its caller used.
+///
+/// The environment variable `BFA_ISA` (`baseline`, `avx2`, `avx512`) or `set_isa` forces a
+/// set (tests run every set the machine has); a set the CPU lacks is refused. Every set
+/// gives the same kept indices: the double SAW is unfused (each product rounded, then
+/// added) on every set, the row sums are plain adds in row order, and the float pass's
+/// error bound covers both its fused and unfused forms (docs/semantics.md).
+///
+/// Only plain structs and function pointers cross this header: no Eigen type and no
+/// inline code is shared between the per-instruction-set objects and their callers.
+
+#include <cstdint>
+
+namespace bfa {
+
+/// The instruction sets the kernels are compiled for.
+enum class Isa {
+  baseline,  ///< x86-64 (SSE2); also every non-x86 build
+  avx2,      ///< AVX2 + FMA
+  avx512,    ///< AVX-512 F/DQ/BW/VL
+};
+
+/// "baseline", "avx2", "avx512".
+const char* to_string(Isa isa) noexcept;
+
+/// The best set this CPU runs.
+Isa detected_isa() noexcept;
+
+/// The set the kernels run now: `BFA_ISA` if set (an unknown name, or a set the CPU
+/// lacks, is an InvalidArgument at the first kernel call), else `detected_isa()`.
+Isa active_isa();
+
+/// True when this CPU (and this build) runs `isa`.
+bool isa_supported(Isa isa) noexcept;
+
+/// Forces the kernels of `isa` for everything configured afterwards (SpatialWeighting
+/// keeps the set it was built with). Not to be called while other threads run bfa.
+/// @throws InvalidArgument when the CPU lacks `isa`.
+void set_isa(Isa isa);
+
+namespace detail {
+
+using KIndex = std::ptrdiff_t;  // = Eigen::Index, without Eigen
+
+/// One grid's table of kernel packets for the tiled SAW sum (spatial_weighting.hpp).
+template <class T>
+struct SawTable {
+  const T* windows;   ///< (2H − 1)(2W − 1) packets of `lanes` values, 64-byte aligned
+  KIndex rows, cols;  ///< the grid
+  int tile_rows, tile_cols;
+  KIndex tiles_down, tiles_across;
+};
+
+/// One instruction set's kernels.
+struct Kernels {
+  Isa isa;
+  int lanes_double, lanes_float;  ///< lanes of one packet, the SAW tile size
+  /// R of `views` (1..6) views of one grid: dst[v][n] = Σ_i src[v][i]·k_ni, raster order.
+  /// Double: each product rounded, then added (no fusion). Float: each source row summed
+  /// on its own, then the rows (fused on AVX2/AVX-512).
+  void (*saw_double)(const SawTable<double>& t, int views, const double* const* src,
+                     double* const* dst);
+  void (*saw_float)(const SawTable<float>& t, int views, const float* const* src,
+                    float* const* dst);
+  /// The double R of `count` (1..8) targets (tr[j], tc[j]) of a rows x cols grid, from the
+  /// scores src[j] of their views, through the mirrored kernel rows (`mirror`,
+  /// [rows, 2·cols − 1]): the bits of saw_double.
+  void (*saw_exact)(const double* mirror, KIndex rows, KIndex cols, const double* const* src,
+                    const KIndex* tr, const KIndex* tc, int count, double* out);
+  /// Quickselect rounds of the k-th largest (detail/kth_largest.hpp): narrows (a, n, k),
+  /// swapping the three buffers; true with *result when a pivot is the answer, false when
+  /// the caller finishes on a[0..n) (at most `rounds` rounds, n ≤ 64, or no vector path).
+  bool (*kth_rounds)(double** a, double** b, double** c, KIndex* n, KIndex* k, KIndex rounds,
+                     double* result);
+  /// sum[d] += rows[i·stride + d], i = 0..count, each column in ascending row order.
+  void (*add_rows_float)(const float* rows, KIndex count, KIndex stride, KIndex dim, float* sum);
+  void (*add_rows_double)(const double* rows, KIndex count, KIndex stride, KIndex dim, double* sum);
+  /// x[i] = GELU(x[i]) = 0.5·x·(1 + erf(x/√2)) in place, erf by Eigen's float rational
+  /// approximation, unfused: the same bits on every set.
+  void (*gelu_float)(float* x, KIndex n);
+};
+
+/// The active set (see active_isa).
+const Kernels& kernels();
+
+}  // namespace detail
+}  // namespace bfa

@@ -1,0 +1,24 @@
+# The hot kernels, compiled once per instruction set and chosen at run time
+# (include/bfa/detail/dispatch.hpp). An object library of its own, so that the library's
+# own flags (BFA_NATIVE's -march=native among them) never reach the per-set objects: the
+# baseline set stays baseline. -ffp-contract=off: no multiply-add is fused unless the
+# code asks for it by name (the float pass's FMA intrinsics), so every set gives the
+# double sums' bits.
+set(bfa_kernel_sources dispatch.cpp kernels_baseline.cpp)
+set(bfa_x86 OFF)
+if(CMAKE_SYSTEM_PROCESSOR MATCHES "^(x86_64|AMD64|amd64)$" AND
+   CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
+  set(bfa_x86 ON)
+  list(APPEND bfa_kernel_sources kernels_avx2.cpp kernels_avx512.cpp)
+  set_source_files_properties(kernels_avx2.cpp PROPERTIES COMPILE_OPTIONS "-mavx2;-mfma")
+  set_source_files_properties(kernels_avx512.cpp PROPERTIES COMPILE_OPTIONS
+    "-mavx512f;-mavx512dq;-mavx512bw;-mavx512vl;-mavx2;-mfma")
+endif()
+add_library(bfa_kernels OBJECT ${bfa_kernel_sources})
+target_include_directories(bfa_kernels PRIVATE ${PROJECT_SOURCE_DIR}/include)
+target_compile_features(bfa_kernels PRIVATE cxx_std_17)
+target_compile_definitions(bfa_kernels PRIVATE BFA_X86_KERNELS=$<BOOL:${bfa_x86}>)
+set_target_properties(bfa_kernels PROPERTIES POSITION_INDEPENDENT_CODE ON)
+if(CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
+  target_compile_options(bfa_kernels PRIVATE -ffp-contract=off -Wall -Wextra)
+endif()

@@ -1,0 +1,377 @@
+// The hot kernels, compiled once per instruction set: src/kernels/kernels_<isa>.cpp define
+// BFA_KERNEL_ISA (the namespace, named after the set), BFA_KERNEL_BYTES (bytes of one
+// vector), BFA_KERNEL_REGS (vector registers) and BFA_KERNEL_ENUM, include this file and
+// are compiled with that set's flags and -ffp-contract=off.
+//
+// Isolation (the one-definition trap): an inline function or template instantiated here
+// and also elsewhere would share its mangled name, and the linker keeps one copy, so
+// baseline code could end up running AVX-512 instructions. This file therefore uses no
+// Eigen and no standard-library templates or inline functions: GCC vector extensions,
+// the intrinsics headers (always inlined, never emitted) and builtins only, everything in
+// an anonymous namespace inside an ISA-named one. tests/CMakeLists.txt checks each object
+// for weak (shared) definitions.
+#include "bfa/detail/dispatch.hpp"
+
+#if defined(__AVX2__) || defined(__AVX512F__) || defined(__FMA__)
+#include <immintrin.h>
+#endif
+
+namespace bfa::kernels::BFA_KERNEL_ISA {
+namespace {
+
+using detail::KIndex;
+using detail::SawTable;
+
+constexpr int kBytes = BFA_KERNEL_BYTES;
+constexpr int kRegs = BFA_KERNEL_REGS;
+
+typedef double VD __attribute__((vector_size(kBytes)));
+typedef float VF __attribute__((vector_size(kBytes)));
+
+template <class T>
+struct Vec;
+template <>
+struct Vec<double> {
+  using type = VD;
+  static constexpr int lanes = kBytes / 8;
+};
+template <>
+struct Vec<float> {
+  using type = VF;
+  static constexpr int lanes = kBytes / 4;
+};
+
+constexpr KIndex lo(KIndex a, KIndex b) {
+  return a < b ? a : b;
+}
+constexpr int clamp_int(int x, int a, int b) {
+  return x < a ? a : x > b ? b : x;
+}
+
+template <class V, class T>
+inline V splat(T x) {
+  V v;
+  for (int i = 0; i < int(sizeof(V) / sizeof(T)); ++i) v[i] = x;
+  return v;
+}
+
+// acc + b·k: unfused in double on every set (the contract's sum); fused in float where
+// the set has FMA (the float pass's bound covers both).
+inline VD madd(VD b, VD k, VD acc) {
+  return acc + b * k;
+}
+inline VF madd(VF b, VF k, VF acc) {
+#if defined(__AVX512F__)
+  return (VF)_mm512_fmadd_ps((__m512)b, (__m512)k, (__m512)acc);
+#elif defined(__FMA__)
+  return (VF)_mm256_fmadd_ps((__m256)b, (__m256)k, (__m256)acc);
+#else
+  return acc + b * k;
+#endif
+}
+
+// Keeps the loaded packet in a register for all views: left alone, GCC folds the load
+// into every multiply-add that uses it, more loads than the ports sustain (3 views of
+// 27x27 in double: 48 us against 37 us). Emits nothing.
+template <class V>
+inline void keep_in_register(V& k) {
+  __asm__("" : "+v"(k));
+}
+
+template <class T>
+inline void store_tile(const SawTable<T>& t, const typename Vec<T>::type& acc, KIndex rt, KIndex ct,
+                       T* r) {
+  const KIndex rows = lo(t.tile_rows, t.rows - rt);
+  const KIndex cols = lo(t.tile_cols, t.cols - ct);
+  for (KIndex a = 0; a < rows; ++a)
+    for (KIndex b = 0; b < cols; ++b) r[(rt + a) * t.cols + ct + b] = acc[a * t.tile_cols + b];
+}
+
+// Tiles [first, first + NT) (raster order of tiles) of VS views. Source i = (rs, cs), in
+// ascending raster order, meets tile j through the window at offset (rt_j − rs, ct_j − cs):
+// the same pointer step for every tile. In double each lane is one running sum over all
+// sources; in float each source row is summed into a fresh register and added to a total
+// at the row's end (the float error bound then grows with W + H).
+template <class T, int VS, int NT>
+void weigh_run(const SawTable<T>& t, const T* const* src, T* const* dst, KIndex first) {
+  using V = typename Vec<T>::type;
+  constexpr int lanes = Vec<T>::lanes;
+  constexpr bool kRowSums = sizeof(T) == 4;
+  const KIndex h = t.rows, w = t.cols, span = 2 * w - 1;
+  const T* base[NT];
+  KIndex rt[NT], ct[NT];
+  for (int j = 0; j < NT; ++j) {
+    rt[j] = (first + j) / t.tiles_across * t.tile_rows;
+    ct[j] = (first + j) % t.tiles_across * t.tile_cols;
+    base[j] = t.windows + ((rt[j] + h - 1) * span + ct[j] + w - 1) * lanes;
+  }
+  V acc[NT][VS], total[NT][VS];
+  for (int j = 0; j < NT; ++j)
+    for (int v = 0; v < VS; ++v) acc[j][v] = total[j][v] = splat<V>(T(0));
+  for (KIndex rs = 0; rs < h; ++rs) {
+    const KIndex row = rs * span * lanes;
+    for (KIndex cs = 0; cs < w; ++cs) {
+      const KIndex step = row + cs * lanes, i = rs * w + cs;
+      // Unrolled whatever the optimisation level: the sums must live in registers.
+      V b[VS];
+#pragma GCC unroll 8
+      for (int v = 0; v < VS; ++v) b[v] = splat<V>(src[v][i]);
+#pragma GCC unroll 8
+      for (int j = 0; j < NT; ++j) {
+        V k = *reinterpret_cast<const V*>(base[j] - step);
+        keep_in_register(k);
+#pragma GCC unroll 8
+        for (int v = 0; v < VS; ++v) acc[j][v] = madd(b[v], k, acc[j][v]);
+      }
+    }
+    if constexpr (kRowSums) {
+#pragma GCC unroll 8
+      for (int j = 0; j < NT; ++j)
+#pragma GCC unroll 8
+        for (int v = 0; v < VS; ++v) {
+          total[j][v] = total[j][v] + acc[j][v];
+          acc[j][v] = splat<V>(T(0));
+        }
+    }
+  }
+  for (int j = 0; j < NT; ++j)
+    for (int v = 0; v < VS; ++v)
+      store_tile<T>(t, kRowSums ? total[j][v] : acc[j][v], rt[j], ct[j], dst[v]);
+}
+
+// Tiles [first, end) in runs of NT, the rest in runs of NT/2, ...
+template <class T, int VS, int NT>
+void weigh_tiles(const SawTable<T>& t, const T* const* src, T* const* dst, KIndex first) {
+  const KIndex end = t.tiles_down * t.tiles_across;
+  for (; first + NT <= end; first += NT) weigh_run<T, VS, NT>(t, src, dst, first);
+  if constexpr (NT > 1) weigh_tiles<T, VS, NT / 2>(t, src, dst, first);
+}
+
+// All tiles of VS views, NT tiles (each for all VS views) at a time: accumulators in three
+// quarters of the registers, at most 8 tiles (more spread the loads over more of the
+// window table than L1 keeps: one 27x27 view 1.7x slower with 16 tiles than with 8).
+template <class T, int VS>
+void weigh_views(const SawTable<T>& t, const T* const* src, T* const* dst) {
+  constexpr int nt = clamp_int(kRegs * 3 / 4 / VS, 1, 8);
+  weigh_tiles<T, VS, nt>(t, src, dst, 0);
+}
+
+template <class T>
+void saw(const SawTable<T>& t, int views, const T* const* src, T* const* dst) {
+  switch (views) {
+    case 1:
+      return weigh_views<T, 1>(t, src, dst);
+    case 2:
+      return weigh_views<T, 2>(t, src, dst);
+    case 3:
+      return weigh_views<T, 3>(t, src, dst);
+    case 4:
+      return weigh_views<T, 4>(t, src, dst);
+    case 5:
+      return weigh_views<T, 5>(t, src, dst);
+    default:
+      return weigh_views<T, 6>(t, src, dst);
+  }
+}
+
+void saw_double(const SawTable<double>& t, int views, const double* const* src,
+                double* const* dst) {
+  saw<double>(t, views, src, dst);
+}
+void saw_float(const SawTable<float>& t, int views, const float* const* src, float* const* dst) {
+  saw<float>(t, views, src, dst);
+}
+
+// NB targets side by side (independent chains hide the latency; unused chains repeat the
+// first target), each summed as saw_double sums its lane: source (rs, cs) meets target
+// (rt, ct) through entry cs − ct + W − 1 of mirrored row |rt − rs|.
+template <int NB>
+void exact_block(const double* mirror, KIndex rows, KIndex cols, const double* const* src,
+                 const KIndex* tr, const KIndex* tc, int count, double* out) {
+  const KIndex span = 2 * cols - 1;
+  const double* s[NB];
+  KIndex r[NB], c[NB];
+  double acc[NB];
+  for (int j = 0; j < NB; ++j) {
+    const int q = j < count ? j : 0;
+    s[j] = src[q];
+    r[j] = tr[q];
+    c[j] = tc[q];
+    acc[j] = 0.0;
+  }
+  for (KIndex rs = 0; rs < rows; ++rs) {
+    const double* row[NB];
+    for (int j = 0; j < NB; ++j) {
+      const KIndex d = r[j] > rs ? r[j] - rs : rs - r[j];
+      row[j] = mirror + d * span + (cols - 1) - c[j];
+    }
+    const KIndex first = rs * cols;
+    for (KIndex cs = 0; cs < cols; ++cs)
+      for (int j = 0; j < NB; ++j) acc[j] = acc[j] + s[j][first + cs] * row[j][cs];
+  }
+  for (int j = 0; j < count; ++j) out[j] = acc[j];
+}
+
+void saw_exact(const double* mirror, KIndex rows, KIndex cols, const double* const* src,
+               const KIndex* tr, const KIndex* tc, int count, double* out) {
+  if (count > 4)
+    exact_block<8>(mirror, rows, cols, src, tr, tc, count, out);
+  else if (count > 2)
+    exact_block<4>(mirror, rows, cols, src, tr, tc, count, out);
+  else if (count == 2)
+    exact_block<2>(mirror, rows, cols, src, tr, tc, count, out);
+  else
+    exact_block<1>(mirror, rows, cols, src, tr, tc, count, out);
+}
+
+// Quickselect rounds with a three-way partition: the keys greater than the pivot and
+// those less than it compressed 8 at a time into the two other buffers (AVX-512), the
+// equal ones only counted. About 0.3 ns per key and round, against ~3 ns for
+// std::nth_element, which the caller runs on what is left.
+bool kth_rounds([[maybe_unused]] double** pa, [[maybe_unused]] double** pb,
+                [[maybe_unused]] double** pc, [[maybe_unused]] KIndex* pn,
+                [[maybe_unused]] KIndex* pk, [[maybe_unused]] KIndex rounds,
+                [[maybe_unused]] double* result) {
+#if defined(__AVX512F__)
+  double *a = *pa, *b = *pb, *c = *pc;
+  KIndex n = *pn, k = *pk;
+  bool found = false;
+  while (n > 64 && rounds-- > 0) {
+    // Median of three spread samples.
+    double x = a[n / 4], y = a[n / 2], z = a[n - 1 - n / 4], tmp;
+    if (x > y) tmp = x, x = y, y = tmp;
+    if (y > z) tmp = y, y = z, z = tmp;
+    if (x > y) tmp = x, x = y, y = tmp;
+    const double pivot = y;
+    const __m512d p = _mm512_set1_pd(pivot);
+    KIndex ng = 0, nl = 0, i = 0;
+    for (; i + 8 <= n; i += 8) {
+      const __m512d v = _mm512_loadu_pd(a + i);
+      const __mmask8 gt = _mm512_cmp_pd_mask(v, p, _CMP_GT_OQ);
+      const __mmask8 lt = _mm512_cmp_pd_mask(v, p, _CMP_LT_OQ);
+      // Compress in a register and store all 8 lanes: the overhang is overwritten by the
+      // next store or lies in the slack (a compressing store to memory is slow on some
+      // cores).
+      _mm512_storeu_pd(b + ng, _mm512_maskz_compress_pd(gt, v));
+      _mm512_storeu_pd(c + nl, _mm512_maskz_compress_pd(lt, v));
+      ng += KIndex(__builtin_popcount(unsigned(gt)));
+      nl += KIndex(__builtin_popcount(unsigned(lt)));
+    }
+    for (; i < n; ++i) {
+      const double v = a[i];
+      b[ng] = v;
+      ng += KIndex(v > pivot);
+      c[nl] = v;
+      nl += KIndex(v < pivot);
+    }
+    double* t;
+    if (k <= ng) {  // in the greater part: continue there, the other two are scratch
+      t = a, a = b, b = t;
+      n = ng;
+    } else if (k <= n - nl) {  // among the keys equal to the pivot
+      *result = pivot;
+      found = true;
+      break;
+    } else {
+      k -= n - nl;
+      t = a, a = c, c = t;
+      n = nl;
+    }
+  }
+  *pa = a, *pb = b, *pc = c, *pn = n, *pk = k;
+  return found;
+#else
+  return false;
+#endif
+}
+
+// Column sums blocked so that 8 vectors of partial sums stay in registers across 16 rows;
+// through `sum` between blocks, so the bits are those of `for (i) sum += row i`.
+template <class T>
+void add_rows(const T* rows, KIndex count, KIndex stride, KIndex dim, T* sum) {
+  using V = typename Vec<T>::type;
+  constexpr KIndex P = Vec<T>::lanes;
+  constexpr KIndex kRows = 16;
+  for (KIndex i0 = 0; i0 < count; i0 += kRows) {
+    const KIndex i1 = lo(count, i0 + kRows);
+    KIndex d = 0;
+    for (; d + 8 * P <= dim; d += 8 * P) {
+      V a[8];
+      __builtin_memcpy(a, sum + d, sizeof a);
+      for (KIndex i = i0; i < i1; ++i) {
+        V r[8];
+        __builtin_memcpy(r, rows + i * stride + d, sizeof r);
+        for (int q = 0; q < 8; ++q) a[q] = a[q] + r[q];
+      }
+      __builtin_memcpy(sum + d, a, sizeof a);
+    }
+    for (; d + P <= dim; d += P) {
+      V a;
+      __builtin_memcpy(&a, sum + d, sizeof a);
+      for (KIndex i = i0; i < i1; ++i) {
+        V r;
+        __builtin_memcpy(&r, rows + i * stride + d, sizeof r);
+        a = a + r;
+      }
+      __builtin_memcpy(sum + d, &a, sizeof a);
+    }
+    for (; d < dim; ++d) {
+      T a = sum[d];
+      for (KIndex i = i0; i < i1; ++i) a += rows[i * stride + d];
+      sum[d] = a;
+    }
+  }
+}
+
+void add_rows_float(const float* rows, KIndex count, KIndex stride, KIndex dim, float* sum) {
+  add_rows<float>(rows, count, stride, dim, sum);
+}
+void add_rows_double(const double* rows, KIndex count, KIndex stride, KIndex dim, double* sum) {
+  add_rows<double>(rows, count, stride, dim, sum);
+}
+
+// GELU, x·Φ(x) = 0.5·x·(1 + erf(x/√2)), in float: erf by the odd/even rational
+// approximation Eigen uses for float (clamped to [−4, 4], coefficients below), every step
+// unfused, so every set gives the bits of the baseline set (and of Eigen's own SSE2 code).
+template <class V, class F>
+inline V gelu(V x, F splat_f) {
+  const V xc = x * splat_f(0.70710678118654752440f);
+  const V hi = splat_f(4.0f), lo4 = splat_f(-4.0f);
+  V t = xc < hi ? xc : hi;
+  t = t > lo4 ? t : lo4;
+  const V x2 = t * t;
+  V p = x2 * splat_f(-2.72614225801306e-10f) + splat_f(2.77068142495902e-08f);
+  p = x2 * p + splat_f(-2.10102402082508e-06f);
+  p = x2 * p + splat_f(-5.69250639462346e-05f);
+  p = x2 * p + splat_f(-7.34990630326855e-04f);
+  p = x2 * p + splat_f(-2.95459980854025e-03f);
+  p = x2 * p + splat_f(-1.60960333262415e-02f);
+  p = t * p;
+  V q = x2 * splat_f(-1.45660718464996e-05f) + splat_f(-2.13374055278905e-04f);
+  q = x2 * q + splat_f(-1.68282697438203e-03f);
+  q = x2 * q + splat_f(-7.37332916720468e-03f);
+  q = x2 * q + splat_f(-1.42647390514189e-02f);
+  return (splat_f(0.5f) * x) * (splat_f(1.0f) + p / q);
+}
+
+void gelu_float(float* x, KIndex n) {
+  constexpr KIndex P = Vec<float>::lanes;
+  KIndex i = 0;
+  for (; i + P <= n; i += P) {
+    VF v;
+    __builtin_memcpy(&v, x + i, sizeof v);
+    v = gelu(v, [](float c) { return splat<VF>(c); });
+    __builtin_memcpy(x + i, &v, sizeof v);
+  }
+  for (; i < n; ++i) x[i] = gelu(x[i], [](float c) { return c; });
+}
+
+}  // namespace
+
+extern const detail::Kernels table;
+const detail::Kernels table = {
+    BFA_KERNEL_ENUM, Vec<double>::lanes, Vec<float>::lanes, &saw_double,      &saw_float,
+    &saw_exact,      &kth_rounds,        &add_rows_float,   &add_rows_double, &gelu_float,
+};
+
+}  // namespace bfa::kernels::BFA_KERNEL_ISA
