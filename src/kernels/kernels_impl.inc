@@ -14,6 +14,8 @@
 
 #if defined(__AVX2__) || defined(__AVX512F__) || defined(__FMA__)
 #include <immintrin.h>
+#else
+#include <emmintrin.h>
 #endif
 
 namespace bfa::kernels::BFA_KERNEL_ISA {
@@ -48,12 +50,17 @@ constexpr int clamp_int(int x, int a, int b) {
   return x < a ? a : x > b ? b : x;
 }
 
-template <class V, class T>
-inline V splat(T x) {
-  V v;
-  for (int i = 0; i < int(sizeof(V) / sizeof(T)); ++i) v[i] = x;
-  return v;
-}
+// Broadcasts (a lane-by-lane fill would compile to one masked load per lane).
+#if BFA_KERNEL_BYTES == 64
+inline VD splat(double x) { return (VD)_mm512_set1_pd(x); }
+inline VF splat(float x) { return (VF)_mm512_set1_ps(x); }
+#elif BFA_KERNEL_BYTES == 32
+inline VD splat(double x) { return (VD)_mm256_set1_pd(x); }
+inline VF splat(float x) { return (VF)_mm256_set1_ps(x); }
+#else
+inline VD splat(double x) { return (VD)_mm_set1_pd(x); }
+inline VF splat(float x) { return (VF)_mm_set1_ps(x); }
+#endif
 
 // acc + b·k: unfused in double on every set (the contract's sum); fused in float where
 // the set has FMA (the float pass's bound covers both).
@@ -107,7 +114,7 @@ void weigh_run(const SawTable<T>& t, const T* const* src, T* const* dst, KIndex 
   }
   V acc[NT][VS], total[NT][VS];
   for (int j = 0; j < NT; ++j)
-    for (int v = 0; v < VS; ++v) acc[j][v] = total[j][v] = splat<V>(T(0));
+    for (int v = 0; v < VS; ++v) acc[j][v] = total[j][v] = splat(T(0));
   for (KIndex rs = 0; rs < h; ++rs) {
     const KIndex row = rs * span * lanes;
     for (KIndex cs = 0; cs < w; ++cs) {
@@ -115,7 +122,7 @@ void weigh_run(const SawTable<T>& t, const T* const* src, T* const* dst, KIndex 
       // Unrolled whatever the optimisation level: the sums must live in registers.
       V b[VS];
 #pragma GCC unroll 8
-      for (int v = 0; v < VS; ++v) b[v] = splat<V>(src[v][i]);
+      for (int v = 0; v < VS; ++v) b[v] = splat(src[v][i]);
 #pragma GCC unroll 8
       for (int j = 0; j < NT; ++j) {
         V k = *reinterpret_cast<const V*>(base[j] - step);
@@ -130,7 +137,7 @@ void weigh_run(const SawTable<T>& t, const T* const* src, T* const* dst, KIndex 
 #pragma GCC unroll 8
         for (int v = 0; v < VS; ++v) {
           total[j][v] = total[j][v] + acc[j][v];
-          acc[j][v] = splat<V>(T(0));
+          acc[j][v] = splat(T(0));
         }
     }
   }
@@ -360,7 +367,7 @@ void gelu_float(float* x, KIndex n) {
   for (; i + P <= n; i += P) {
     VF v;
     __builtin_memcpy(&v, x + i, sizeof v);
-    v = gelu(v, [](float c) { return splat<VF>(c); });
+    v = gelu(v, [](float c) { return splat(c); });
     __builtin_memcpy(x + i, &v, sizeof v);
   }
   for (; i < n; ++i) x[i] = gelu(x[i], [](float c) { return c; });
