@@ -166,7 +166,7 @@ TEST(Dispatch, TheForcedSetIsTheActiveOneAndUnknownSetsAreRefused) {
   }
   EXPECT_STREQ(to_string(Isa::avx2), "avx2");
   const char* env = std::getenv("BFA_ISA");
-  if (env == nullptr) {
+  if (env == nullptr || *env == '\0') {  // empty: unset, as the library reads it
     EXPECT_EQ(active_isa(), detected_isa());
   } else {
     EXPECT_STREQ(to_string(active_isa()), env);
