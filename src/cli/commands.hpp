@@ -8,6 +8,7 @@
 #include <string>
 #include <vector>
 
+#include "bfa/limits.hpp"
 #include "bfa/selection.hpp"
 
 namespace bfa::cli {
@@ -55,8 +56,9 @@ inline constexpr Index kHiddenWidth = 65'536;  ///< train --hidden, --inter-hidd
 inline constexpr Index kBatch = 65'536;        ///< train --batch
 /// demo: (train + held-out episodes) x frames x N x D, the token values it generates.
 inline constexpr double kDemoTokenValues = double(Index(1) << 28);
-/// select/prune/viz with SAW on: tokens of one view (128 x 128); SAW costs N_v^2.
-inline constexpr Index kSawViewTokens = 16'384;
+/// select/prune/viz with SAW on: tokens of one view (128 x 128); SAW costs N_v^2. The
+/// library's own bound, checked here before any file is read further.
+inline constexpr Index kSawViewTokens = bfa::kMaxSawViewTokens;
 }  // namespace limits
 
 /// Throws bfa::InvalidArgument (exit 1) when a view of `layout` (read from `file`) has
