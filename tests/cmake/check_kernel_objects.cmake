@@ -21,6 +21,13 @@ foreach(obj IN LISTS OBJECTS)
       if(type MATCHES "^[WwVvu]$")
         message(FATAL_ERROR "${obj}: weak/shared definition (${type}) ${name}")
       endif()
+      # AddressSanitizer's ODR indicator of one of the object's own globals (a
+      # __odr_asan.<mangled name> per exported symbol) names that symbol, so it is checked
+      # as the symbol itself.
+      string(LENGTH "${isa}" isa_length)
+      if(name MATCHES "^__odr_asan\\._ZN3bfa7kernels${isa_length}${isa}[0-9]")
+        continue()
+      endif()
       if(type MATCHES "^[A-Z]$" AND NOT name MATCHES "^bfa::kernels::${isa}::")
         message(FATAL_ERROR "${obj}: global ${name} outside bfa::kernels::${isa}")
       endif()
