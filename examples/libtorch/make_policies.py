@@ -564,7 +564,10 @@ def cmd_check(a):
         enc = m.encode(torch.from_numpy(d["images"]), bf16).float().numpy()
     if a.policy == "rdt":  # the previous frame's tokens come from the runtime's cache
         enc = np.concatenate([d["previous"], enc], 0)
-    report("encoder output", np.array_equal(enc, tokens_np),
+    # Not bit for bit: torch's GEMM blocking follows its thread count, which differs between
+    # the C++ program and this interpreter (1e-6 seen in f32, so one bf16 rounding may flip).
+    rtol = 2.0 ** -7 if bf16 else 1e-5
+    report("encoder output", np.allclose(enc, tokens_np, rtol=rtol, atol=1e-5),
            f"max |diff| {np.abs(enc - tokens_np).max():.3g} ({'bf16' if bf16 else 'f32'})")
     # (2) kept = SPEC §2-4 on the encoder output, independently.
     intra, inter = reference_scores(heads, tokens_np, len(grids))
