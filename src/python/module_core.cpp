@@ -219,18 +219,20 @@ bool view_dlpack(const py::handle& obj, ArrayView& a, std::string& failure) {
 
 bool view_buffer(const py::handle& obj, ArrayView& a, bool writable, std::string& failure) {
   if (!PyObject_CheckBuffer(obj.ptr())) return false;
-  auto buf = std::shared_ptr<Py_buffer>(new Py_buffer, [](Py_buffer* b) {
-    PyBuffer_Release(b);
-    delete b;
-  });
+  // A failed PyObject_GetBuffer leaves nothing to release: the buffer is owned (and released
+  // by the deleter) only once the call has succeeded.
+  auto view = std::make_unique<Py_buffer>();
   const int flags = (writable ? PyBUF_WRITABLE : 0) | PyBUF_STRIDES | PyBUF_FORMAT;
-  if (PyObject_GetBuffer(obj.ptr(), buf.get(), flags) != 0) {
+  if (PyObject_GetBuffer(obj.ptr(), view.get(), flags) != 0) {
     py::error_already_set e;
     failure = e.what();
-    buf.reset(new Py_buffer{}, [](Py_buffer* b) { delete b; });  // nothing to release
     if (writable) value_error(std::string(a.name) + " must be a writable array (" + failure + ")");
     return false;
   }
+  auto buf = std::shared_ptr<Py_buffer>(view.release(), [](Py_buffer* b) {
+    PyBuffer_Release(b);
+    delete b;
+  });
   a.buffer = buf;
   a.owner = py::reinterpret_borrow<py::object>(obj);
   a.dtype = from_format(buf->format, buf->itemsize);
