@@ -19,11 +19,16 @@ pi0 shape: SigLIP-So400m/14-like ViT at 224² (16x16 patches of 14 px, width 115
 2048, 8 query heads and 1 KV head of 256, GeGLU MLP 16384, RMSNorm, RoPE from explicit
 position ids) over image + language tokens -> Gemma-300M-like action expert (width 1024,
 same head layout, MLP 4096) attending to the prefix's K/V cache, 10 flow steps over 50
-actions. RDT shape: the same ViT at 384² (27x27 = 729 tokens) for 3 cameras x 2 frames,
-an MLP adaptor to 2048 plus position embeddings (a side array the pruner gathers), and a
-DiT (width 2048, 32 heads, MLP 8192) over 1 time + 1 state + 64 action tokens whose odd
-blocks cross-attend the image condition and even blocks the language condition, 5
-denoising steps.
+actions. RDT shape (RDT-1B's published configuration): the same ViT at 384² (27x27 =
+729 tokens) for 3 cameras x 2 frames; MLP adaptors (2 layers, GELU) for the image tokens
+(1152 -> 2048) and the language embeddings (4096 -> 2048), a 3-layer one for state and
+actions (128 values + 128 mask -> 2048); position embeddings of the image condition (a
+side array the pruner gathers); 28 DiT blocks (width 2048, 32 heads of 64, RMSNorm on
+queries and keys, MLP 2048) over time + control frequency + state + 64 action tokens,
+whose even blocks cross-attend the language condition and odd blocks the image
+condition; 5 denoising steps. `act` uses the condition's K/V computed once per control
+step (`kv`); `act_reference` projects them again in every denoising step, as the
+published inference code does.
 """
 import argparse
 import json
@@ -43,8 +48,12 @@ VIT = dict(width=1152, heads=16, mlp=4304, patch=14, layers=27)
 PI0 = dict(views=3, image=224, lang=48, vocab=1024, width=2048, heads=8, kv_heads=1,
            head_dim=256, mlp=16384, layers=18, expert_width=1024, expert_mlp=4096,
            expert_layers=18, actions=50, action_dim=32, flow_steps=10)
+# RDT-1B: hidden 2048, 28 blocks, 32 heads, MLP hidden = hidden size, 64-action chunks of
+# 128 values, 5 inference steps, 2 frames x 3 cameras of SigLIP tokens, language from T5
+# (4096; 32 tokens here, its length varies with the instruction), frequency embedding 256.
 RDT = dict(views=3, frames=2, image=384, lang=32, lang_dim=4096, width=2048, heads=32,
-           mlp=8192, layers=28, actions=64, action_dim=128, steps=5)
+           mlp=2048, layers=28, actions=64, action_dim=128, steps=5, freq_dim=256,
+           control_hz=25.0)
 HEADS = dict(intra_hidden=256, inter_hidden=64)
 
 
@@ -198,15 +207,45 @@ def time_embedding(t: float, width: int) -> Tensor:
     return torch.cat([torch.sin(a), torch.cos(a)])
 
 
-# ----------------------------------------------------------------------------- pi0
-class Pi0(nn.Module):
-    def __init__(self, enc_layers: int, layers: int, expert_layers: int):
+class Encoded(nn.Module):
+    """What both policies share: the vision tower, the BFA++ heads, and the two methods
+    the runtime calls before the backbone (`encode`, `score`)."""
+
+    def __init__(self, image: int, enc_layers: int, views: int):
         super().__init__()
+        self.vision = VisionTower(image, enc_layers)
+        self.heads = TorchHeads(views, VIT["width"])
+
+    @torch.jit.export
+    def encode(self, images: Tensor, as_bf16: bool) -> Tensor:
+        """Images [cams, 3, S, S] -> image tokens [cams · g², 1152] (bf16 or the module's
+        dtype)."""
+        x = self.vision(images)
+        return x.to(torch.bfloat16) if as_bf16 else x
+
+    @torch.jit.export
+    def score(self, tokens: Tensor) -> Tuple[Tensor, Tensor]:
+        return self.heads(tokens)
+
+
+def mlp_gelu(widths: List[int]) -> nn.Sequential:
+    """Linear layers through `widths` with tanh-GELU between them."""
+    mods: List[nn.Module] = []
+    for i in range(len(widths) - 1):
+        if i > 0:
+            mods.append(nn.GELU(approximate="tanh"))
+        mods.append(nn.Linear(widths[i], widths[i + 1]))
+    return nn.Sequential(*mods)
+
+
+# ----------------------------------------------------------------------------- pi0
+class Pi0(Encoded):
+    def __init__(self, enc_layers: int, layers: int, expert_layers: int):
         c = PI0
+        super().__init__(c["image"], enc_layers, c["views"])
         self.views, self.actions, self.steps = c["views"], c["actions"], c["flow_steps"]
         self.expert_width = c["expert_width"]
         self.depths: List[int] = [enc_layers, layers, expert_layers]  # encoder, prefix, expert
-        self.vision = VisionTower(c["image"], enc_layers)
         self.projector = nn.Linear(VIT["width"], c["width"])
         self.embed = nn.Embedding(c["vocab"], c["width"])
         self.prefix_layers = stack(lambda i: GemmaLayer(
@@ -220,17 +259,6 @@ class Pi0(nn.Module):
             ew, c["heads"], c["kv_heads"], c["head_dim"], mlp_width(c["expert_mlp"])), expert_layers)
         self.expert_norm = RMSNorm(ew)
         self.action_out = nn.Linear(ew, c["action_dim"])
-        self.heads = TorchHeads(self.views, VIT["width"])
-
-    @torch.jit.export
-    def encode(self, images: Tensor, as_bf16: bool) -> Tensor:
-        """[3, 3, 224, 224] -> image tokens [768, 1152] (bf16 or the module's dtype)."""
-        x = self.vision(images)
-        return x.to(torch.bfloat16) if as_bf16 else x
-
-    @torch.jit.export
-    def score(self, tokens: Tensor) -> Tuple[Tensor, Tensor]:
-        return self.heads(tokens)
 
     @torch.jit.export
     def prefix(self, image_tokens: Tensor, lang_ids: Tensor, pos: Tensor) -> Tensor:
@@ -273,109 +301,134 @@ class Pi0(nn.Module):
 
 # ----------------------------------------------------------------------------- RDT
 class DitBlock(nn.Module):
+    """RDT's block: self-attention, cross-attention to a condition, MLP; pre-RMSNorm
+    residuals; biases on every projection; RMSNorm on queries and keys per head."""
+
     def __init__(self, width: int, heads: int, mlp: int, image_cond: bool):
         super().__init__()
         self.heads, self.image_cond = heads, image_cond
+        d = width // heads
         self.norm1 = RMSNorm(width)
         self.qkv = nn.Linear(width, 3 * width)
+        self.q_norm, self.k_norm = RMSNorm(d), RMSNorm(d)
         self.proj = nn.Linear(width, width)
         self.norm2 = RMSNorm(width)
         self.cq = nn.Linear(width, width)
         self.ckv = nn.Linear(width, 2 * width)
+        self.cq_norm, self.ck_norm = RMSNorm(d), RMSNorm(d)
         self.cproj = nn.Linear(width, width)
         self.norm3 = RMSNorm(width)
         self.fc1 = nn.Linear(width, mlp)
         self.fc2 = nn.Linear(mlp, width)
 
     def kv(self, cond: Tensor) -> Tensor:
-        """The condition's K/V [2, heads, S, d], head-major and contiguous (what a runtime
-        caches for the whole control step)."""
+        """The condition's K (normed) and V [2, heads, S, d], head-major and contiguous."""
         s = cond.shape[0]
-        return self.ckv(cond).view(s, 2, self.heads, -1).permute(1, 2, 0, 3).contiguous()
+        kv = self.ckv(cond).view(s, 2, self.heads, -1).permute(1, 2, 0, 3)
+        return torch.stack([self.ck_norm(kv[0]), kv[1]]).contiguous()
 
     def forward(self, x: Tensor, kv: Tensor) -> Tensor:
         t, w = x.shape
         d = w // self.heads
         qkv = self.qkv(self.norm1(x)).view(t, 3, self.heads, d).permute(1, 2, 0, 3)
-        x = x + self.proj(attend(qkv[0], qkv[1], qkv[2]).transpose(0, 1).reshape(t, w))
-        q = self.cq(self.norm2(x)).view(t, self.heads, d).transpose(0, 1)
+        a = attend(self.q_norm(qkv[0]), self.k_norm(qkv[1]), qkv[2])
+        x = x + self.proj(a.transpose(0, 1).reshape(t, w))
+        q = self.cq_norm(self.cq(self.norm2(x)).view(t, self.heads, d).transpose(0, 1))
         x = x + self.cproj(attend(q, kv[0], kv[1]).transpose(0, 1).reshape(t, w))
         return x + self.fc2(F.gelu(self.fc1(self.norm3(x)), approximate="tanh"))
 
 
-class Rdt(nn.Module):
+def frequency_embedding(t: float, dim: int) -> Tensor:
+    """Sinusoidal embedding [1, dim] of a scalar (cos half, then sin half)."""
+    half = dim // 2
+    f = torch.exp(-math.log(10000.0) * torch.arange(half, dtype=torch.float32) / half)
+    a = f * t
+    return torch.cat([torch.cos(a), torch.sin(a)]).view(1, -1)
+
+
+class Rdt(Encoded):
     def __init__(self, enc_layers: int, layers: int):
-        super().__init__()
         c = RDT
+        super().__init__(c["image"], enc_layers, c["views"] * c["frames"])
         w = c["width"]
         self.width, self.actions, self.steps = w, c["actions"], c["steps"]
+        self.freq_dim, self.control_hz = c["freq_dim"], c["control_hz"]
         self.views = c["views"] * c["frames"]
         self.depths: List[int] = [enc_layers, layers, layers]  # encoder, DiT (condition, act)
         n = self.views * grid_of(c["image"]) ** 2
-        self.vision = VisionTower(c["image"], enc_layers)
-        self.adaptor1 = nn.Linear(VIT["width"], w)
-        self.adaptor2 = nn.Linear(w, w)
-        self.lang_adaptor = nn.Linear(c["lang_dim"], w)
-        self.state_in = nn.Linear(c["action_dim"], w)
-        self.action_in = nn.Linear(c["action_dim"], w)
-        self.time_mlp = nn.Linear(w, w)
+        self.img_adaptor = mlp_gelu([VIT["width"], w, w])
+        self.lang_adaptor = mlp_gelu([c["lang_dim"], w, w])
+        self.state_adaptor = mlp_gelu([2 * c["action_dim"], w, w, w])  # values + mask
+        self.t_embedder = nn.Sequential(nn.Linear(c["freq_dim"], w), nn.SiLU(), nn.Linear(w, w))
+        self.f_embedder = nn.Sequential(nn.Linear(c["freq_dim"], w), nn.SiLU(), nn.Linear(w, w))
+        self.x_pos = nn.Parameter(torch.randn(3 + c["actions"], w) * 0.02)
+        self.lang_pos = nn.Parameter(torch.randn(c["lang"], w) * 0.02)
         # Position embeddings of the 6 x 729 image tokens (frame, camera, patch): a side
         # array of the pruner, gathered with the kept tokens.
         self.image_pos = nn.Parameter(torch.randn(n, w) * 0.02)
-        # Blocks alternate language (even) and image (odd) conditions; tied weights keep
-        # one block of each kind.
+        # Even blocks take the language condition, odd blocks the image condition; tied
+        # weights keep one block of each kind.
         self.blocks = nn.ModuleList()
         pair = [DitBlock(w, c["heads"], mlp_width(c["mlp"]), k == 1) for k in range(2)]
         for i in range(layers):
             self.blocks.append(pair[i % 2] if OPTS["tie"]
                                else DitBlock(w, c["heads"], mlp_width(c["mlp"]), i % 2 == 1))
-        self.norm = RMSNorm(w)
-        self.action_out = nn.Linear(w, c["action_dim"])
-        self.heads = TorchHeads(self.views, VIT["width"])
-
-    @torch.jit.export
-    def encode(self, images: Tensor, as_bf16: bool) -> Tensor:
-        """The current frame's 3 images [3, 3, 384, 384] -> [3·729, 1152]."""
-        x = self.vision(images)
-        return x.to(torch.bfloat16) if as_bf16 else x
-
-    @torch.jit.export
-    def score(self, tokens: Tensor) -> Tuple[Tensor, Tensor]:
-        return self.heads(tokens)
+        self.final_norm = RMSNorm(w)
+        self.final = mlp_gelu([w, w, c["action_dim"]])
 
     @torch.jit.export
     def condition(self, image_tokens: Tensor, pos: Tensor, lang: Tensor) -> Tuple[Tensor, Tensor]:
         """Image tokens [T, 1152] with their position embeddings [T, 2048] and language
-        embeddings [32, 4096] -> the K/V of every block's condition: image blocks
-        [n_img, 2, T, 2048], language blocks [n_lang, 2, 32, 2048]."""
-        w = self.adaptor1.weight
-        cond = self.adaptor2(F.gelu(self.adaptor1(image_tokens.to(w.dtype)), approximate="tanh"))
-        cond = cond + pos.to(w.dtype)
-        lc = self.lang_adaptor(lang.to(w.dtype))
-        img: List[Tensor] = []
-        txt: List[Tensor] = []
+        embeddings [32, 4096] -> the adapted conditions [T, 2048] and [32, 2048]."""
+        w = self.img_adaptor[0].weight
+        img = self.img_adaptor(image_tokens.to(w.dtype)) + pos.to(w.dtype)
+        return img, self.lang_adaptor(lang.to(w.dtype)) + self.lang_pos
+
+    @torch.jit.export
+    def kv(self, img: Tensor, lang: Tensor) -> Tuple[Tensor, Tensor]:
+        """Every block's condition K/V, once per control step: image blocks
+        [n_img, 2, heads, T, 64], language blocks [n_lang, 2, heads, 32, 64]."""
+        ik: List[Tensor] = []
+        lk: List[Tensor] = []
         for blk in self.blocks:
             if blk.image_cond:
-                img.append(blk.kv(cond))
+                ik.append(blk.kv(img))
             else:
-                txt.append(blk.kv(lc))
-        if len(img) == 0:
-            img.append(torch.zeros(2, self.blocks[0].heads, 1, self.width // self.blocks[0].heads,
-                                   dtype=w.dtype))
-        return torch.stack(img), torch.stack(txt)
+                lk.append(blk.kv(lang))
+        if len(ik) == 0:
+            ik.append(torch.zeros(2, self.blocks[0].heads, 1, self.width // self.blocks[0].heads,
+                                  dtype=img.dtype))
+        return torch.stack(ik), torch.stack(lk)
+
+    def tokens(self, i: int, x: Tensor, s_tok: Tensor, mask: Tensor) -> Tensor:
+        """Denoising step i's input: time, control frequency, state, 64 action tokens."""
+        w = self.x_pos
+        t = 1000.0 * (1.0 - i / self.steps)
+        te = self.t_embedder(frequency_embedding(t, self.freq_dim).to(w.dtype))
+        fe = self.f_embedder(frequency_embedding(self.control_hz, self.freq_dim).to(w.dtype))
+        a = self.state_adaptor(torch.cat([x.to(w.dtype), mask.expand(x.shape[0], -1)], 1))
+        return torch.cat([te, fe, s_tok, a], 0) + w
+
+    def update(self, i: int, x: Tensor, h: Tensor) -> Tensor:
+        """The network predicts the clean actions; step to the next noise level."""
+        x0 = self.final(self.final_norm(h[3:])).float()
+        keep = 1.0 - 1.0 / (self.steps - i)
+        return x0 + keep * (x - x0)
+
+    def start(self, state: Tensor) -> Tuple[Tensor, Tensor]:
+        w = self.x_pos
+        mask = torch.ones(1, state.shape[0], dtype=w.dtype)
+        s_tok = self.state_adaptor(torch.cat([state.to(w.dtype).view(1, -1), mask], 1))
+        return s_tok, mask
 
     @torch.jit.export
     def act(self, img_kv: Tensor, lang_kv: Tensor, state: Tensor, noise: Tensor) -> Tensor:
-        """5 denoising steps over 64 actions [64, 128]; the condition K/V are computed
-        once per control step (`condition`) and reused by every step."""
-        w = self.state_in.weight
+        """5 denoising steps over 64 actions [64, 128], every block reading the K/V that
+        `kv` computed once for the control step."""
+        s_tok, mask = self.start(state)
         x = noise
-        dt = -1.0 / self.steps
-        s_tok = self.state_in(state.to(w.dtype)).view(1, -1)
         for i in range(self.steps):
-            t = 1.0 + i * dt
-            te = self.time_mlp(time_embedding(t, self.width).to(w.dtype)).view(1, -1)
-            h = torch.cat([te, s_tok, self.action_in(x.to(w.dtype))], 0)
+            h = self.tokens(i, x, s_tok, mask)
             ji = 0
             jl = 0
             for blk in self.blocks:
@@ -385,7 +438,20 @@ class Rdt(nn.Module):
                 else:
                     h = blk(h, lang_kv[jl])
                     jl += 1
-            x = x + dt * self.action_out(self.norm(h[2:])).float()
+            x = self.update(i, x, h)
+        return x
+
+    @torch.jit.export
+    def act_reference(self, img: Tensor, lang: Tensor, state: Tensor, noise: Tensor) -> Tensor:
+        """The same 5 steps, each block projecting its condition's K/V again in every
+        denoising step (what the published inference code does)."""
+        s_tok, mask = self.start(state)
+        x = noise
+        for i in range(self.steps):
+            h = self.tokens(i, x, s_tok, mask)
+            for blk in self.blocks:
+                h = blk(h, blk.kv(img) if blk.image_cond else blk.kv(lang))
+            x = self.update(i, x, h)
         return x
 
 
@@ -527,19 +593,23 @@ def pi0_positions(kept, n_img):
     return torch.from_numpy(pos.astype(np.int64)), torch.from_numpy(suffix.astype(np.int64))
 
 
-def reference_actions(policy, m, d, tokens, kept, prefix):
+def reference_actions(policy, m, d, tokens, kept, kv_per_step=False):
     """The same step in Python: the kept rows of the encoder output, position ids (pi0)
-    or position embeddings (RDT) of the kept tokens, the backbone, the actions."""
+    or position embeddings (RDT) of the kept tokens, the backbone, the actions (RDT with
+    `kv_per_step`: the condition's K/V projected in every denoising step)."""
     idx = torch.from_numpy(kept.astype(np.int64))
     with torch.no_grad():
         if policy == "pi0":
             pos, suffix = pi0_positions(kept, tokens.shape[0])
             cache = m.prefix(tokens[idx], torch.from_numpy(d["lang"].astype(np.int64)), pos)
             return m.act(cache, suffix, torch.from_numpy(d["state"]),
-                         torch.from_numpy(d[prefix + "noise"])).numpy()
-        img_kv, lang_kv = m.condition(tokens[idx], m.image_pos[idx], torch.from_numpy(d["lang"]))
-        return m.act(img_kv, lang_kv, torch.from_numpy(d["state"]),
-                     torch.from_numpy(d[prefix + "noise"])).numpy()
+                         torch.from_numpy(d["noise"])).numpy()
+        img, lang = m.condition(tokens[idx], m.image_pos[idx], torch.from_numpy(d["lang"]))
+        state, noise = torch.from_numpy(d["state"]), torch.from_numpy(d["noise"])
+        if kv_per_step:
+            return m.act_reference(img, lang, state, noise).numpy()
+        img_kv, lang_kv = m.kv(img, lang)
+        return m.act(img_kv, lang_kv, state, noise).numpy()
 
 
 def cmd_check(a):
@@ -576,11 +646,9 @@ def cmd_check(a):
     report("kept = SPEC §2-4 on the encoder output", np.array_equal(ref, kept),
            f"K={len(kept)}, {len(np.setxor1d(ref, kept))} indices differ")
     # (3) the pruned step's actions = the Python reference given the same kept.
-    tokens = torch.from_numpy(tokens_np).to(m.projector.weight.dtype if a.policy == "pi0"
-                                             else m.adaptor1.weight.dtype)
-    if bf16:
-        tokens = torch.from_numpy(tokens_np).to(torch.bfloat16)
-    act = reference_actions(a.policy, m, d, tokens, kept, "")
+    tokens = torch.from_numpy(tokens_np).to(torch.bfloat16 if bf16 else m.x_pos.dtype
+                                             if a.policy == "rdt" else m.projector.weight.dtype)
+    act = reference_actions(a.policy, m, d, tokens, kept)
     diff = np.abs(act - d["actions"]).max()
     report("pruned-step actions = Python reference", diff <= 1e-5, f"max |diff| {diff:.3g}")
     # (4) runtime-scores mode: the module's own heads, bfa::Selector on the scores.
@@ -590,13 +658,22 @@ def cmd_check(a):
     kept_s = d["kept_scores"].astype(np.int64)
     report("scores-mode kept = SPEC §3-4 on the module's scores", np.array_equal(ref_s, kept_s),
            f"{len(np.setxor1d(ref_s, kept_s))} indices differ")
-    act_s = reference_actions(a.policy, m, d, tokens, kept_s, "")
+    act_s = reference_actions(a.policy, m, d, tokens, kept_s)
     diff = np.abs(act_s - d["actions_scores"]).max()
     report("scores-mode actions = Python reference", diff <= 1e-5, f"max |diff| {diff:.3g}")
     # (5) the full step = the reference with every token kept.
-    act_f = reference_actions(a.policy, m, d, tokens, np.arange(tokens_np.shape[0]), "")
+    act_f = reference_actions(a.policy, m, d, tokens, np.arange(tokens_np.shape[0]))
     diff = np.abs(act_f - d["actions_full"]).max()
     report("full-step actions = Python reference", diff <= 1e-5, f"max |diff| {diff:.3g}")
+    if a.policy == "rdt":
+        # (6) the reference implementation's schedule (K/V projected in every denoising
+        # step) in C++ = the same in Python, and = the K/V-caching step.
+        act_r = reference_actions(a.policy, m, d, tokens, kept, kv_per_step=True)
+        diff = np.abs(act_r - d["actions_reference"]).max()
+        report("pruned step, K/V per denoising step = Python reference", diff <= 1e-5,
+               f"max |diff| {diff:.3g}")
+        diff = np.abs(d["actions_reference"] - d["actions"]).max()
+        report("K/V per denoising step = K/V cached", diff <= 1e-5, f"max |diff| {diff:.3g}")
     return 0 if ok else 1
 
 

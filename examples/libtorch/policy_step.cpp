@@ -14,7 +14,9 @@
 ///
 ///   policy_step check --policy pi0|rdt --dir DIR [--bf16] --dump OUT.safetensors
 ///   policy_step bench --policy P --dir DIR [--dir2 DIR2] [--threads 1,2] [--reps R]
+///                     [--warmup W] [--modes full,pruned,scores] [--rdt-reference 0|1]
 ///                     [--bf16] [--betas 0.5] [--out FILE.md]
+///   (every command: [--malloc keep|default], see keep_freed_memory)
 ///   policy_step sweep --policy P --dir DIR --dir2 DIR2 --betas 0,0.1,...
 ///                     [--threads 2] [--reps R] [--png FILE] [--out FILE.md]
 ///
@@ -22,6 +24,7 @@
 /// at full depth from the per-layer costs (difference of the two depths).
 
 #include <ATen/Parallel.h>
+#include <malloc.h>
 #include <torch/script.h>
 
 #include <algorithm>
@@ -29,6 +32,7 @@
 #include <cstdio>
 #include <fstream>
 #include <iostream>
+#include <limits>
 #include <map>
 #include <sstream>
 #include <string>
@@ -79,10 +83,15 @@ struct Times {
   double encode = 0;     ///< the vision encoder (RDT: 3 new images; the previous frame is cached)
   double heads = 0;      ///< scores mode: the TorchScript heads
   double bfa = 0;        ///< bfa's part: Pruner::prune, or Selector::select + gathers
-  double backbone = 0;   ///< pi0: the prefix (K/V cache); RDT: the condition's K/V
+  double backbone = 0;   ///< pi0: the prefix (K/V cache); RDT: adaptors + the condition's K/V
   double act = 0;        ///< pi0: 10 flow steps of the expert; RDT: 5 denoising steps
-  long allocations = 0;  ///< heap allocations inside bfa's part
+  double adapt = 0;      ///< RDT: the adaptors alone (part of `backbone`)
+  double act_reference = 0;  ///< RDT: 5 denoising steps projecting the K/V in each one
+  long allocations = 0;      ///< heap allocations inside bfa's part
   double total() const { return encode + heads + bfa + backbone + act; }
+  /// RDT as its published inference code runs the backbone (K/V projected in every
+  /// denoising step); the encoder, heads and bfa are the same work as in total().
+  double total_reference() const { return encode + heads + bfa + adapt + act_reference; }
 };
 
 /// What bfa needs per configuration (β): the pruner, the selector of the scores mode,
@@ -209,17 +218,35 @@ class Policy {
       t0 = Clock::now();
       actions = module_.run_method("act", cache, suffix_positions_, state_, noise_).toTensor();
     } else {
-      auto kv = module_.run_method("condition", kept_tokens, pos_embed, lang_).toTuple();
+      auto cond = module_.run_method("condition", kept_tokens, pos_embed, lang_).toTuple();
+      const torch::Tensor img = cond->elements()[0].toTensor(),
+                          lang = cond->elements()[1].toTensor();
+      t.adapt = ms_since(t0);
+      auto kv = module_.run_method("kv", img, lang).toTuple();
       t.backbone = ms_since(t0);
       t0 = Clock::now();
       actions = module_
                     .run_method("act", kv->elements()[0].toTensor(), kv->elements()[1].toTensor(),
                                 state_, noise_)
                     .toTensor();
+      t.act = ms_since(t0);
+      kv = {};  // the cached K/V are released before the reference schedule runs
+      if (kv_per_step) {
+        t0 = Clock::now();
+        last_actions_reference =
+            module_.run_method("act_reference", img, lang, state_, noise_).toTensor();
+        t.act_reference = ms_since(t0);
+      }
+      return actions;
     }
     t.act = ms_since(t0);
     return actions;
   }
+
+  /// RDT: also run the backbone the way the published inference code does (the
+  /// condition's K/V projected in every denoising step), timed as `act_reference`.
+  bool kv_per_step = false;
+  torch::Tensor last_actions_reference;
 
   // For the check: what the step saw.
   torch::Tensor last_tokens;
@@ -329,13 +356,31 @@ class Policy {
   torch::Tensor full_positions_, suffix_positions_, image_pos_, buffer_;
 };
 
+/// What a runtime does about its allocator before the first step. LibTorch's CPU
+/// allocator is plain malloc/free; glibc serves a block above its mmap threshold (at
+/// most 32 MiB, however it adapts) with a fresh mapping and unmaps it on free, so every
+/// step faults in such temporaries page by page again: the full RDT step's [N, 4096]
+/// K/V projections and attention scores are 36-72 MiB, the pruned step's stay below
+/// the threshold. Serving every block from the heap (M_MMAP_MAX = 0) and never
+/// returning freed memory to the system (M_TRIM_THRESHOLD) lets each step reuse the
+/// last one's pages, as a caching allocator would. `--malloc default` leaves glibc's
+/// settings (the measurement of the previous version).
+void keep_freed_memory() {
+  if (mallopt(M_MMAP_MAX, 0) != 1 || mallopt(M_TRIM_THRESHOLD, std::numeric_limits<int>::max()) != 1)
+    throw std::runtime_error("mallopt refused M_MMAP_MAX / M_TRIM_THRESHOLD");
+}
+
 // ------------------------------------------------------------------------------ options
 struct Args {
   std::string cmd, policy = "pi0", dir, dir2, dump, out, png;
+  std::string malloc = "keep";  ///< keep: freed memory stays in the heap (see main)
   bool bf16 = false;
+  bool rdt_reference = true;  ///< RDT: also time the K/V-per-denoising-step backbone
   std::vector<int> threads{1};
   std::vector<double> betas{bfa::kDefaultBeta};
+  std::vector<Mode> modes{Mode::full, Mode::pruned, Mode::scores};
   int reps = 3;
+  int warmup = 1;
 };
 
 std::vector<double> parse_list(const std::string& s) {
@@ -372,6 +417,31 @@ Args parse(int argc, char** argv) {
       a.bf16 = true;
     else if (k == "--reps")
       a.reps = std::stoi(value());
+    else if (k == "--warmup")
+      a.warmup = std::stoi(value());
+    else if (k == "--malloc") {
+      a.malloc = value();
+      if (a.malloc != "keep" && a.malloc != "default")
+        throw std::invalid_argument("--malloc is '" + a.malloc + "' but must be keep or default");
+    } else if (k == "--rdt-reference")
+      a.rdt_reference = value() != "0";
+    else if (k == "--modes") {
+      a.modes.clear();
+      std::stringstream ss(value());
+      std::string m;
+      while (std::getline(ss, m, ',')) {
+        if (m == "full")
+          a.modes.push_back(Mode::full);
+        else if (m == "pruned")
+          a.modes.push_back(Mode::pruned);
+        else if (m == "scores")
+          a.modes.push_back(Mode::scores);
+        else
+          throw std::invalid_argument("--modes has '" + m + "' but takes full, pruned, scores");
+      }
+      if (a.modes.empty() || a.modes.front() != Mode::full)
+        throw std::invalid_argument("--modes must start with full (the ratios' reference)");
+    }
     else if (k == "--betas")
       a.betas = parse_list(value());
     else if (k == "--threads") {
@@ -406,11 +476,13 @@ void add_indices(bfa::io::SafetensorsWriter& w, const std::string& name,
 int run_check(const Args& a) {
   at::set_num_threads(a.threads.front());
   Policy policy(a.policy, a.dir, a.bf16);
+  policy.kv_per_step = a.policy == "rdt";
   Pruning p = policy.make_pruning(a.betas.front());
   bfa::io::SafetensorsWriter w;
   Times t;
   torch::Tensor previous;
   torch::Tensor actions = policy.step(Mode::pruned, p, t);
+  const torch::Tensor actions_reference = policy.last_actions_reference;
   if (a.policy == "rdt") previous = policy.last_tokens.narrow(0, 0, policy.num_tokens() / 2);
   const torch::Tensor tokens = policy.last_tokens.clone();
   const std::vector<Index> kept = p.pruner->selection().kept;
@@ -439,6 +511,7 @@ int run_check(const Args& a) {
   add_tensor(w, "actions", actions);
   add_tensor(w, "actions_scores", actions_scores);
   add_tensor(w, "actions_full", actions_full);
+  if (a.policy == "rdt") add_tensor(w, "actions_reference", actions_reference);
   w.write(a.dump);
   std::cout << "wrote " << a.dump << "\n";
   return 0;
@@ -454,9 +527,11 @@ double median(std::vector<double> v) {
 
 /// Median component times of many steps.
 struct Summary {
-  std::vector<double> encode, heads, bfa, backbone, act, total;
+  std::vector<double> encode, heads, bfa, backbone, act, adapt, act_reference, total;
   long max_allocations = 0;
   void add(const Times& t) {
+    adapt.push_back(t.adapt);
+    act_reference.push_back(t.act_reference);
     encode.push_back(t.encode);
     heads.push_back(t.heads);
     bfa.push_back(t.bfa);
@@ -472,6 +547,8 @@ struct Summary {
     t.bfa = median(bfa);
     t.backbone = median(backbone);
     t.act = median(act);
+    t.adapt = median(adapt);
+    t.act_reference = median(act_reference);
     t.allocations = max_allocations;
     return t;
   }
@@ -487,6 +564,8 @@ Times compose(const Times& t1, const Times& t2, const std::vector<long>& d1,
   t.encode = lin(t1.encode, t2.encode, d1[0], d2[0], full[0]);
   t.backbone = lin(t1.backbone, t2.backbone, d1[1], d2[1], full[1]);
   t.act = lin(t1.act, t2.act, d1[2], d2[2], full[2]);
+  t.adapt = lin(t1.adapt, t2.adapt, d1[1], d2[1], full[1]);  // flat: no layers
+  t.act_reference = lin(t1.act_reference, t2.act_reference, d1[2], d2[2], full[2]);
   return t;
 }
 
@@ -508,17 +587,30 @@ std::string fmt(double x, int prec = 1) {
   return s.str();
 }
 
+/// The rows of one policy/depth/thread count: one per mode run (times[i] of modes[i],
+/// modes[0] is full); with `reference`, RDT's K/V-per-denoising-step rows as well (the
+/// backbone column is then the adaptors alone, the actions column the 5 steps that
+/// project the K/V again).
 void row(std::ostream& o, const std::string& what, int threads, const std::string& depth,
-         const Times& f, const Times& p, const Times& s) {
-  auto comp = [&](const Times& t) {
-    return fmt(t.encode) + " | " + fmt(t.heads) + " | " + fmt(t.bfa, 2) + " | " + fmt(t.backbone) +
-           " | " + fmt(t.act) + " | **" + fmt(t.total()) + "**";
-  };
-  o << "| " << what << " | " << threads << " | " << depth << " | full | " << comp(f) << " | | |\n";
-  o << "| " << what << " | " << threads << " | " << depth << " | pruned | " << comp(p) << " | **"
-    << fmt(f.total() / p.total(), 2) << "x** | " << fmt(100.0 * p.bfa / p.total(), 2) << "% |\n";
-  o << "| " << what << " | " << threads << " | " << depth << " | scores | " << comp(s) << " | "
-    << fmt(f.total() / s.total(), 2) << "x | " << fmt(100.0 * s.bfa / s.total(), 2) << "% |\n";
+         const std::vector<Mode>& modes, const std::vector<Times>& times, bool reference) {
+  for (int r = 0; r < (reference ? 2 : 1); ++r) {
+    auto total = [&](const Times& t) { return r ? t.total_reference() : t.total(); };
+    const double full = total(times[0]);
+    for (std::size_t i = 0; i < modes.size(); ++i) {
+      const Times& t = times[i];
+      o << "| " << what << " | " << threads << " | " << depth << " | " << mode_name(modes[i])
+        << (r ? ", K/V per denoising step" : "") << " | " << fmt(t.encode) << " | "
+        << fmt(t.heads) << " | " << fmt(t.bfa, 2) << " | " << fmt(r ? t.adapt : t.backbone)
+        << " | " << fmt(r ? t.act_reference : t.act) << " | **" << fmt(total(t)) << "** | ";
+      if (modes[i] == Mode::full) {
+        o << " | |\n";
+        continue;
+      }
+      const bool bold = modes[i] == Mode::pruned;
+      o << (bold ? "**" : "") << fmt(full / total(t), 2) << "x" << (bold ? "**" : "") << " | "
+        << fmt(100.0 * t.bfa / total(t), 2) << "% |\n";
+    }
+  }
 }
 
 int run_bench(const Args& a) {
@@ -526,11 +618,15 @@ int run_bench(const Args& a) {
   policies.push_back(std::make_unique<Policy>(a.policy, a.dir, a.bf16));
   if (!a.dir2.empty()) policies.push_back(std::make_unique<Policy>(a.policy, a.dir2, a.bf16));
   std::vector<Pruning> prunings;
-  for (auto& pol : policies) prunings.push_back(pol->make_pruning(a.betas.front()));
-  const Mode modes[] = {Mode::full, Mode::pruned, Mode::scores};
+  const bool reference = a.policy == "rdt" && a.rdt_reference;
+  for (auto& pol : policies) {
+    prunings.push_back(pol->make_pruning(a.betas.front()));
+    pol->kv_per_step = reference;
+  }
+  const std::vector<Mode>& modes = a.modes;
   // summaries[policy][threads][mode]
   std::map<std::tuple<std::size_t, int, int>, Summary> sums;
-  for (int rep = -1; rep < a.reps; ++rep) {  // rep -1: warm-up, not recorded
+  for (int rep = -a.warmup; rep < a.reps; ++rep) {  // rep < 0: warm-up, not recorded
     for (int th : a.threads) {
       at::set_num_threads(th);
       for (std::size_t i = 0; i < policies.size(); ++i) {
@@ -540,8 +636,13 @@ int run_bench(const Args& a) {
           if (rep >= 0) sums[{i, th, int(m)}].add(t);
           std::cerr << "rep " << rep << " threads " << th << " depth "
                     << depth_name(policies[i]->depths()) << " " << mode_name(m) << ": "
-                    << fmt(t.total()) << " ms (bfa " << fmt(t.bfa, 2) << " ms, " << t.allocations
-                    << " allocations)\n";
+                    << fmt(t.total()) << " ms (encode " << fmt(t.encode, 0) << ", backbone "
+                    << fmt(t.backbone, 0) << ", act " << fmt(t.act, 0) << ", bfa " << fmt(t.bfa, 2)
+                    << " ms, " << t.allocations << " allocations";
+          if (reference)
+            std::cerr << "; K/V per denoising step: " << fmt(t.total_reference()) << " ms, act "
+                      << fmt(t.act_reference, 0);
+          std::cerr << ")\n";
         }
       }
     }
@@ -551,37 +652,42 @@ int run_bench(const Args& a) {
   o << "\n"
     << a.policy << ": N=" << n << " image tokens, K=" << k << " kept (beta "
     << prunings.front().beta << "), encoder output " << (a.bf16 ? "bf16" : "module dtype")
-    << ", medians of " << a.reps
-    << " interleaved steps (ms); composed rows: per-layer cost = "
-       "difference of the two depths, the encoder's median pooled over the three modes\n\n";
+    << ", medians of " << a.reps << " interleaved steps after " << a.warmup
+    << " warm-up round(s) (ms), malloc " << a.malloc
+    << "; composed rows: per-layer cost = "
+       "difference of the two depths, the encoder's median pooled over the modes\n\n";
   o << "| policy | threads | depth enc/backbone/expert | mode | encode | heads (TorchScript) | "
        "bfa | backbone prefix/condition | actions | step | full/this | bfa share |\n";
   o << "|---|---|---|---|---|---|---|---|---|---|---|---|\n";
   long allocs = 0;
   for (int th : a.threads) {
-    std::vector<Times> meds;
+    std::vector<std::vector<Times>> meds;
     for (std::size_t i = 0; i < policies.size(); ++i) {
-      Times f = sums[{i, th, 0}].med(), p = sums[{i, th, 1}].med(), s = sums[{i, th, 2}].med();
-      allocs = std::max({allocs, p.allocations, s.allocations});
-      row(o, a.policy + " measured", th, depth_name(policies[i]->depths()), f, p, s);
+      std::vector<Times> t;
+      for (Mode m : modes) {
+        t.push_back(sums[{i, th, int(m)}].med());
+        allocs = std::max(allocs, t.back().allocations);
+      }
+      row(o, a.policy + " measured", th, depth_name(policies[i]->depths()), modes, t, reference);
       // The encoder does the same work in every mode: the composition uses the median
       // of all its samples, so that its noise (multiplied by the layer count) does not
       // masquerade as a difference between the modes.
       std::vector<double> enc;
-      for (int m = 0; m < 3; ++m) {
-        const auto& e = sums[{i, th, m}].encode;
+      for (Mode m : modes) {
+        const auto& e = sums[{i, th, int(m)}].encode;
         enc.insert(enc.end(), e.begin(), e.end());
       }
-      f.encode = p.encode = s.encode = median(enc);
-      meds.insert(meds.end(), {f, p, s});
+      for (Times& x : t) x.encode = median(enc);
+      meds.push_back(t);
     }
     if (policies.size() == 2) {
       const auto& d1 = policies[0]->depths();
       const auto& d2 = policies[1]->depths();
       const auto full = full_depth(a.policy);
-      row(o, a.policy + " **composed**", th, depth_name(full) + " (composed)",
-          compose(meds[0], meds[3], d1, d2, full), compose(meds[1], meds[4], d1, d2, full),
-          compose(meds[2], meds[5], d1, d2, full));
+      std::vector<Times> c;
+      for (std::size_t m = 0; m < modes.size(); ++m)
+        c.push_back(compose(meds[0][m], meds[1][m], d1, d2, full));
+      row(o, a.policy + " **composed**", th, depth_name(full) + " (composed)", modes, c, reference);
     }
   }
   o << "\nheap allocations inside bfa's part of a step (max over steps): " << allocs << "\n";
@@ -649,7 +755,7 @@ int run_sweep(const Args& a) {
   at::set_num_threads(a.threads.front());
   std::vector<Summary> s1(a.betas.size()), s2(a.betas.size());
   Summary f1, f2;
-  for (int rep = -1; rep < a.reps; ++rep) {
+  for (int rep = -a.warmup; rep < a.reps; ++rep) {
     for (std::size_t i = 0; i < a.betas.size(); ++i) {
       Times t;
       p1.step(Mode::pruned, r1[i], t);
@@ -716,6 +822,7 @@ int run_sweep(const Args& a) {
 int main(int argc, char** argv) {
   try {
     const Args a = parse(argc, argv);
+    if (a.malloc == "keep") keep_freed_memory();
     // Plain interpretation of the graphs, as the Python reference runs them: no
     // profiling runs, no re-specialisation when K differs from N.
     torch::jit::setGraphExecutorOptimize(false);
