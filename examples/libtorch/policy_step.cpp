@@ -158,8 +158,8 @@ class Policy {
   Index num_tokens() const { return n_; }
   torch::ScalarType token_dtype() const { return bf16_ ? torch::kBFloat16 : module_dtype(); }
   torch::ScalarType module_dtype() const {
-    const char* p = policy_ == "pi0" ? "projector" : "adaptor1";
-    return module_.attr(p).toModule().attr("weight").toTensor().scalar_type();
+    if (policy_ == "rdt") return module_.attr("x_pos").toTensor().scalar_type();
+    return module_.attr("projector").toModule().attr("weight").toTensor().scalar_type();
   }
 
   /// Configures bfa for one β: heads from the file, K from (N_v, α, β), K-row tensors.
