@@ -564,7 +564,7 @@ Times compose(const Times& t1, const Times& t2, const std::vector<long>& d1,
   t.encode = lin(t1.encode, t2.encode, d1[0], d2[0], full[0]);
   t.backbone = lin(t1.backbone, t2.backbone, d1[1], d2[1], full[1]);
   t.act = lin(t1.act, t2.act, d1[2], d2[2], full[2]);
-  t.adapt = lin(t1.adapt, t2.adapt, d1[1], d2[1], full[1]);  // flat: no layers
+  t.adapt = 0.5 * (t1.adapt + t2.adapt);  // the adaptors have no layers: same work at any depth
   t.act_reference = lin(t1.act_reference, t2.act_reference, d1[2], d2[2], full[2]);
   return t;
 }
