@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <chrono>
+#include <numeric>
 #include <cmath>
 #include <nlohmann/json.hpp>
 #include <sstream>
@@ -141,6 +142,37 @@ void score_pooled(const ViewLayout& layout, const Frame& fr, const StrategyResul
   c.outputs += double(r.pooled.rows());
 }
 
+// Top-k recall of the projection ranking (QualityReport::intra_topk_oracle), pooled over
+// the frames as in evaluate(): per frame k = #relevant, ties to the smaller index.
+double projection_topk_recall(const std::vector<Episode>& episodes) {
+  double hits = 0, relevant = 0;
+  std::vector<double> z;
+  std::vector<Index> order;
+  for (const Episode& e : episodes) {
+    const Index n = e.layout.num_tokens();
+    const VectorX<float>& g = e.signatures.gripper;
+    const VectorX<float>& t = e.signatures.target;
+    z.resize(std::size_t(n));
+    order.resize(std::size_t(n));
+    for (const Frame& fr : e.frames) {
+      Index k = 0;
+      for (Index i = 0; i < n; ++i) {
+        const auto row = fr.tokens.row(i);
+        z[std::size_t(i)] = std::max(double(row.dot(g.transpose())), double(row.dot(t.transpose())));
+        k += fr.patch_labels[std::size_t(i)] >= 0.5f;
+      }
+      std::iota(order.begin(), order.end(), Index(0));
+      std::partial_sort(order.begin(), order.begin() + k, order.end(), [&z](Index a, Index b) {
+        return z[std::size_t(a)] > z[std::size_t(b)] ||
+               (z[std::size_t(a)] == z[std::size_t(b)] && a < b);
+      });
+      for (Index i = 0; i < k; ++i) hits += fr.patch_labels[std::size_t(order[std::size_t(i)])] >= 0.5f;
+      relevant += double(k);
+    }
+  }
+  return relevant > 0 ? hits / relevant : 1.0;
+}
+
 }  // namespace
 
 QualityReport run_quality(const QualityOptions& o,
@@ -194,6 +226,7 @@ QualityReport run_quality(const QualityOptions& o,
     say(s.str());
   });
   rep.heads_heldout = evaluate(rep.heads, held, topt.loss_weights());
+  rep.intra_topk_oracle = projection_topk_recall(rep.heldout);
 
   // 4. Scores of every held-out frame, as the pruner computes them.
   PrunerOptions popt;
@@ -337,7 +370,9 @@ std::string heads_markdown(const QualityReport& r) {
   }
   s << "\nIntra-IP on the held-out frames: top-k recall " << r.heads_heldout.topk_recall
     << ", token recall " << r.heads_heldout.token_recall << ", precision "
-    << r.heads_heldout.token_precision << " (threshold 0.5).\n";
+    << r.heads_heldout.token_precision << " (threshold 0.5). A ranking by the scene's own "
+    << "gripper and target directions reaches top-k recall " << r.intra_topk_oracle
+    << " on the same frames.\n";
   return s.str();
 }
 
@@ -356,7 +391,8 @@ std::string quality_json(const QualityReport& r) {
                         {"topk_recall", r.heads_heldout.topk_recall},
                         {"view_accuracy", r.heads_heldout.view_accuracy},
                         {"aux_loss", r.heads_heldout.aux_loss},
-                        {"view_accuracy_per_camera", r.view_accuracy}};
+                        {"view_accuracy_per_camera", r.view_accuracy},
+                        {"topk_recall_projection_oracle", r.intra_topk_oracle}};
   j["wrists"] = nlohmann::json::array();
   for (const WristSeparation& w : r.wrists)
     j["wrists"].push_back({{"own", w.own},

@@ -91,8 +91,12 @@ struct ArmState {
   Phase phase = Phase::idle;
   Vec2 gripper;
   double height = 1.0;  ///< 0 at the object, 1 at rest
+  double closure = 0.0;  ///< the fingers: 0 open, 1 shut
   Vec2 target;
 };
+
+/// Share of starting-operation the fingers take to shut, and of retracting to open again.
+constexpr double kFingerTravel = 1.0 / 3.0;
 
 ArmState state_at(const ArmPlan& p, Index f) noexcept {
   ArmState s;
@@ -106,7 +110,9 @@ ArmState state_at(const ArmPlan& p, Index f) noexcept {
   }
   std::size_t k = 0;
   while (t >= p.len[k]) t -= p.len[k++];
-  const double u = smoothstep(double(t + 1) / double(p.len[k]));
+  const double progress = double(t + 1) / double(p.len[k]);
+  const double u = smoothstep(progress);
+  const double travel = std::min(1.0, progress / kFingerTravel);
   s.phase = kActive[k];
   switch (s.phase) {
     case Phase::approaching:
@@ -116,15 +122,18 @@ ArmState state_at(const ArmPlan& p, Index f) noexcept {
     case Phase::starting_operation:
       s.gripper = p.pick;
       s.height = 0.0;
+      s.closure = travel;  // the gripper is commanded shut as the phase begins
       break;
     case Phase::moving_with_object:
       s.gripper = lerp(p.pick, p.place, u);
       s.height = kLift;
+      s.closure = 1.0;
       s.target = s.gripper;
       break;
     default:  // retracting
       s.gripper = lerp(p.place, p.home, u);
       s.height = kLift + (1.0 - kLift) * u;
+      s.closure = 1.0 - travel;  // released at the place, opening as the arm rises
       s.target = p.place;
       break;
   }
@@ -298,8 +307,12 @@ Episode make_episode(const SceneOptions& options, std::uint64_t seed) {
   head.sx = head.width;
   head.sy = head.height;
   const double wrist_w = double(wg.cols) * p, wrist_h = double(wg.rows) * p;
-  // The gripper's fingers sit at the bottom centre of its wrist image, whatever the height.
-  const Box fingers{0.3 * wrist_w, 0.8 * wrist_h, 0.7 * wrist_w, wrist_h};
+  // The gripper's fingers at the bottom centre of its wrist image, whatever the height:
+  // open, only their roots are in view (the lowest tenth of the image); shut, they reach
+  // three tenths up the image, as far as the middle of a held object.
+  auto fingers = [&](double closure) {
+    return Box{0.3 * wrist_w, (0.9 - 0.2 * closure) * wrist_h, 0.7 * wrist_w, wrist_h};
+  };
 
   ep.frames.resize(std::size_t(F));
   std::vector<ArmState> states(static_cast<std::size_t>(A));
@@ -337,7 +350,7 @@ Episode make_episode(const SceneOptions& options, std::uint64_t seed) {
         if (v == 0)
           vb.grippers.push_back(project(cam, s.gripper, options.gripper_size));
         else
-          vb.grippers.push_back(v == 1 + a ? fingers : Box{});
+          vb.grippers.push_back(v == 1 + a ? fingers(s.closure) : Box{});
         // An object in the gripper is at the fingers' distance from the wrist camera, not
         // on the table below it: its own wrist camera sees it as at the grasp, whatever the
         // arm's height (the window of table width wrist_fov_near around the gripper).

@@ -221,6 +221,48 @@ TEST(Synthetic, ACarriedObjectLooksAsAtTheGraspInItsWristCamera) {
   EXPECT_GT(carried, 0);
 }
 
+// A wrist camera sees its own fingers shut at the grasp (docs/synthetic.md): open (the
+// lowest tenth of the image) while idle and approaching, shutting over the first third of
+// starting-operation, shut (three tenths) while carrying, opening again while retracting.
+TEST(Synthetic, TheFingersShutAtTheGraspInTheirWristCamera) {
+  const SceneOptions o = small_scene();
+  const double w = double(o.wrist_grid.cols * o.patch_px), h = double(o.wrist_grid.rows * o.patch_px);
+  Index shutting = 0;
+  for (std::uint64_t seed = 0; seed < 5; ++seed) {
+    const Episode e = make_episode(o, seed);
+    for (Index a = 0; a < e.num_arms(); ++a) {
+      const std::size_t arm = std::size_t(a), cam = std::size_t(1 + a);
+      double before = -1;  // the previous frame's finger reach, as a share of the height
+      Phase previous = Phase::idle;
+      for (const Frame& f : e.frames) {
+        const Box& b = f.boxes[cam].grippers[arm];
+        ASSERT_FALSE(b.empty());
+        EXPECT_NEAR(b.x0, 0.3 * w, 1e-9);
+        EXPECT_NEAR(b.x1, 0.7 * w, 1e-9);
+        EXPECT_NEAR(b.y1, h, 1e-9);
+        const double reach = (b.y1 - b.y0) / h;
+        const Phase ph = f.phases[arm];
+        SCOPED_TRACE("seed " + std::to_string(seed) + " arm " + std::to_string(a));
+        if (ph == Phase::idle || ph == Phase::approaching) EXPECT_NEAR(reach, 0.1, 1e-9);
+        if (ph == Phase::moving_with_object) EXPECT_NEAR(reach, 0.3, 1e-9);
+        if (ph == Phase::moving_with_object && previous == Phase::starting_operation)
+          EXPECT_NEAR(before, 0.3, 1e-9);  // shut by the end of the grasp
+        if (ph == Phase::idle && previous == Phase::retracting)
+          EXPECT_NEAR(before, 0.1, 1e-9);  // open again by the end of the retreat
+        if (ph == Phase::starting_operation) {
+          EXPECT_GT(reach, 0.1 + 1e-9);  // already shutting in the phase's first frame
+          if (previous == Phase::starting_operation) EXPECT_GE(reach, before);
+          ++shutting;
+        }
+        if (ph == Phase::retracting && previous == Phase::retracting) EXPECT_LE(reach, before);
+        before = reach;
+        previous = ph;
+      }
+    }
+  }
+  EXPECT_GT(shutting, 0);
+}
+
 TEST(Synthetic, TheSignatureIsLearnableAndDistractorsAreNotBackground) {
   SceneOptions o;  // defaults: 3 views of 16x16, D = 64
   o.num_frames = 20;

@@ -42,10 +42,12 @@ struct QualityOptions {
 
   static TrainOptions default_train() {
     TrainOptions t;
-    // 8 epochs of batch 8 at lr 1e-2 over 10 episodes (600 frames): 600 Adam steps. With
+    // 16 epochs of batch 8 at lr 1e-2 over 10 episodes (600 frames): 1200 Adam steps. With
     // the earlier 6 epochs of batch 16 at 3e-3 over 6 episodes (135 steps) the Inter-IP had
-    // not learnt to read each wrist's own summary and followed the other arm (issue 15).
-    t.epochs = 8;
+    // not learnt to read each wrist's own summary and followed the other arm; at 8 epochs
+    // (600 steps) it still leant on the other wrist where the two arms' phases overlap in
+    // the training episodes (issue 15, docs/strategies.md).
+    t.epochs = 16;
     t.batch_size = 8;
     t.learning_rate = 1e-2;
     return t;
@@ -88,6 +90,12 @@ struct QualityReport {
   double annotation_agreement = 0;  ///< share of patch labels where annotate() = ground truth
   std::vector<EpochReport> epochs;  ///< training progress
   EvalMetrics heads_heldout;        ///< the trained heads on the held-out frames
+  /// Top-k recall (as EvalMetrics::topk_recall) of a ranking that knows the scene: each
+  /// held-out token scored by the larger of its projections on the scene's gripper and
+  /// target directions (SceneSignatures). A reference for the Intra-IP, which sees one
+  /// token at a time and must learn those directions: what the tokens allow a per-token
+  /// ranking, the noise and the patches a box only grazes included.
+  double intra_topk_oracle = 0;
   /// Per camera: share of held-out frames where S_inter ≥ 0.5 agrees with view label ≥ 0.5.
   std::vector<double> view_accuracy;
   std::vector<WristSeparation> wrists;  ///< one per arm (camera 1 + a)
