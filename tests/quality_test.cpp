@@ -36,8 +36,8 @@ void bfapp_beats_random_and_flat_on_relevant_recall_at_equal_k() {
   EXPECT_EQ(bfapp.mean_k, 295);
   EXPECT_EQ(flat.mean_k, 295);
   EXPECT_EQ(random.mean_k, 295);
-  // Measured with seed 1 (and seeds 2-5): bfapp 0.768 (0.696-0.753), flat 0.684
-  // (0.628-0.678), random 0.384 (0.383-0.388).
+  // Measured with seed 1: bfapp 0.754, flat 0.709, random 0.389 (bfa demo; seeds 2-5 in
+  // docs/strategies.md).
   EXPECT_GT(bfapp.recall, flat.recall + 0.01);
   EXPECT_GT(bfapp.recall, random.recall + 0.2);
   EXPECT_TRUE(row(r, "adaptive_ratio").adaptive);
@@ -50,13 +50,14 @@ void bfapp_beats_random_and_flat_on_relevant_recall_at_equal_k() {
   EXPECT_NE(quality_markdown(r).find("| Our BFA++ | `bfapp` |"), std::string::npos);
 }
 
-// The Inter-IP must tell the two wrist cameras apart (issue 15): each wrist's S_inter is
-// high while its own arm interacts and low while only the other arm does, on held-out
-// frames. Measured at seed 1: view accuracy 1.000 / 0.944 / 0.944; gaps 0.171 (left wrist,
-// 0.947 against 0.776) and 0.844 (right, 0.911 against 0.067). Before the fix (the carried
-// object drawn at table depth, 135 training steps) the left wrist was higher while only the
-// right arm interacted (gap -0.227, accuracy 0.750 / 0.850), and with the scene fixed
-// but the old training the left gap was 0.008 (accuracy 0.889 / 0.917): both fail here.
+// The Inter-IP must tell the two wrist cameras apart (issue 15): each wrist's view
+// decisions agree with its labels on at least 95 % of the held-out frames, and its S_inter
+// is high while its own arm interacts and low while only the other arm does. Measured at
+// seed 1: view accuracy 1.000 / 0.972 / 0.967 (seeds 2-5: wrists 0.956-0.983); gaps
+// 0.721 (left wrist, 0.921 against 0.200) and 0.882 (right, 0.976 against 0.094). Each
+// earlier state fails here: the scene with fixed fingers and 8 epochs gave 0.944 / 0.944
+// (left gap 0.171), and 16 epochs on that scene 0.917 / 0.928 at seed 2; the carried
+// object at table depth with 135 training steps gave 0.750 / 0.850 (left gap -0.227).
 void inter_ip_separates_the_wrist_cameras() {
   const QualityReport& r = demo_report();
   ASSERT_EQ(r.view_accuracy.size(), 3u);
@@ -65,22 +66,31 @@ void inter_ip_separates_the_wrist_cameras() {
   for (std::size_t a = 0; a < 2; ++a) {
     SCOPED_TRACE("wrist of arm " + std::to_string(a));
     const WristSeparation& w = r.wrists[a];
-    EXPECT_GE(r.view_accuracy[1 + a], 0.92);
+    EXPECT_GE(r.view_accuracy[1 + a], 0.95);
     ASSERT_GT(w.own_frames, 0);
     ASSERT_GT(w.other_only_frames, 0);
-    EXPECT_GT(w.own, 0.8);
-    EXPECT_GT(w.gap, 0.1);  // own − other_only
+    EXPECT_GT(w.own, 0.85);
+    EXPECT_GT(w.gap, 0.5);  // own − other_only
   }
+  // The Intra-IP ranks as well as the scene's tokens allow one token at a time: within
+  // 0.02 of the ranking by the scene's own directions (measured: 0.652 against 0.651).
+  EXPECT_GT(r.intra_topk_oracle, 0.5);
+  EXPECT_LT(r.intra_topk_oracle, 1.0);
+  EXPECT_GT(r.heads_heldout.topk_recall, r.intra_topk_oracle - 0.02);
   // The heads' table reports every camera and the intra head's ranking.
   const std::string md = heads_markdown(r);
   EXPECT_NE(md.find("top-k recall"), std::string::npos);
-  EXPECT_EQ(nlohmann::json::parse(quality_json(r))["wrists"].size(), 2u);
+  EXPECT_NE(md.find("scene's own gripper and target directions"), std::string::npos);
+  const auto j = nlohmann::json::parse(quality_json(r));
+  EXPECT_EQ(j["wrists"].size(), 2u);
+  EXPECT_EQ(j["heads_heldout"]["topk_recall_projection_oracle"].get<double>(),
+            r.intra_topk_oracle);
 }
 
 // What BFA++ is for: the task-relevant tokens of the cameras that matter in each frame.
-// Measured at seed 1: bfapp 0.925, no_inter 0.871, flat 0.942, random 0.386 (seeds 2-5:
-// bfapp 0.904-0.914, no_inter 0.845-0.854, flat 0.916-0.932). `flat` leads here; see
-// docs/strategies.md for why.
+// Measured at seed 1 (bfa demo): bfapp 0.940, no_inter 0.887, flat 0.955, random 0.384
+// (seeds 2-5: bfapp 0.917-0.936, no_inter 0.864-0.878, flat 0.934-0.955). `flat` leads
+// here; see docs/strategies.md for why.
 void bfapp_keeps_the_relevant_tokens_of_the_cameras_that_matter() {
   const QualityReport& r = demo_report();
   const QualityRow &bfapp = row(r, "bfapp"), &no_inter = row(r, "no_inter"),
