@@ -475,6 +475,55 @@ TEST(SafetensorsReader, HugeHeaderLengthIsCheckedWithoutWrapping) {
                                    "the file (10 bytes)"}));
 }
 
+TEST(SafetensorsReader, TextAndRandomBytesAreNotSafetensorsFiles) {
+  // What a user passes by mistake (a box file, a PNG, random bytes) is named as such, not
+  // by the header length its first 8 bytes happen to spell.
+  const std::string text = "# episode frame view kind x0 y0 x1 y1\n0 12 0 object 1 2 3 4\n";
+  EXPECT_TRUE(throws_format_error(
+      [&] { SafetensorsFile::from_memory(Bytes(text.begin(), text.end()), "boxes.txt"); },
+      {"boxes.txt: not a safetensors file: its first 8 bytes, read as the header length, give "
+       "7237130022902112291, more than the file's 60 bytes, and no JSON header ('{') follows "
+       "them"}));
+  std::uint64_t state = 12345;  // a fixed LCG: the same bytes on every run
+  for (int round = 0; round < 64; ++round) {
+    Bytes b(9 + std::size_t(round) * 37);
+    for (auto& x : b) {
+      state = state * 6364136223846793005ULL + 1442695040888963407ULL;
+      x = std::uint8_t(state >> 56);
+    }
+    if (b[8] == '{') b[8] = 'x';
+    b[7] |= 0x01;  // a length of at least 2^56: beyond any file here and the default cap
+    EXPECT_TRUE(throws_format_error([&] { SafetensorsFile::from_memory(b, "random.bin"); },
+                                    {"random.bin: not a safetensors file"}))
+        << "round " << round;
+  }
+  // Exactly 8 bytes of length and nothing after: no header follows either.
+  EXPECT_TRUE(throws_format_error([&] { SafetensorsFile::from_memory(Bytes{5, 0, 0, 0, 0, 0, 0, 0},
+                                                                     "eight"); },
+                                  {"eight: not a safetensors file", "give 5, more than the file's 8 bytes"}));
+  // A length above the cap that the file could hold, text after it: above the cap is said.
+  Bytes capped(8, 0);
+  capped[0] = 9;
+  capped.insert(capped.end(), 9, 'a');
+  LoadOptions tight;
+  tight.max_header_bytes = 8;
+  EXPECT_TRUE(throws_format_error([&] { SafetensorsFile::from_memory(capped, "t", tight); },
+                                  {"t: not a safetensors file", "give 9, above the cap of 8"}));
+  // A header that does start with '{' keeps the precise messages: too large for the cap,
+  // or longer than the file (a truncated file).
+  Bytes big(8, 0);
+  big[0] = 9;
+  big.push_back('{');
+  big.insert(big.end(), 8, ' ');
+  EXPECT_TRUE(throws_format_error([&] { SafetensorsFile::from_memory(big, "big", tight); },
+                                  {"big: header length 9 exceeds the cap of 8"}));
+  Bytes cut(8, 0);
+  cut[0] = 200;
+  cut.insert(cut.end(), {'{', '}'});
+  EXPECT_TRUE(throws_format_error([&] { SafetensorsFile::from_memory(cut, "cut"); },
+                                  {"cut: header length 200 exceeds the file (10 bytes)"}));
+}
+
 TEST(SafetensorsReader, LoadFailuresAreIoErrors) {
   const fs::path dir = temp_dir();
   EXPECT_THROW(SafetensorsFile::load((dir / "does-not-exist.safetensors").string()), IoError);

@@ -3,7 +3,7 @@ their file, and pruning on torch tensors.
 
 ``import bfa.torch`` needs PyTorch; nothing else in bfa does. The pieces:
 
-- :class:`Heads` -- Intra-IP and Inter-IP (SPEC §2) as a policy author adds them to a
+- :class:`Heads` -- Intra-IP and Inter-IP (docs/semantics.md) as a policy author adds them to a
   model: ``nn.Sequential`` members ``intra`` and ``inter`` whose ``state_dict()`` names and
   shapes are the ones the C++ loader, ``bfa.Heads.load`` and ``bfa prune --weights`` read
   (``intra.{k}.weight`` [out, in], ``intra.{k}.bias`` [out], ``inter.{k}...``, k the
@@ -11,7 +11,7 @@ their file, and pruning on torch tensors.
 - :func:`aux_loss` -- L_aux = λ1·L_inter + λ2·L_intra of include/bfa/train.hpp, written
   with torch operations so autograd differentiates it: a fine-tuning loop adds it to the
   policy loss and gets the value and the gradients of the C++ trainer.
-- :func:`save_heads` / :func:`load_heads` -- the safetensors file of SPEC §9, written and
+- :func:`save_heads` / :func:`load_heads` -- the safetensors file of docs/file-formats.md, written and
   read here in plain Python (no third-party safetensors package is needed).
 - :func:`prune` -- the C++ pruner on torch CPU tensors (through DLPack, no copy of the
   tokens), returning torch tensors.
@@ -49,7 +49,7 @@ __all__ = [
     "to_bfa_heads",
 ]
 
-#: The activations bfa computes (SPEC §2), by the name its files store.
+#: The activations bfa computes (docs/semantics.md), by the name its files store.
 ACTIVATIONS = ("relu", "gelu", "gelu_tanh", "silu")
 
 
@@ -186,7 +186,7 @@ class _HeadsInfo(NamedTuple):
 
 
 def _describe(heads: Any) -> _HeadsInfo:
-    """Checks a module with `intra` and `inter` members against SPEC §2 and §9."""
+    """Checks a module with `intra` and `inter` members against docs/semantics.md and docs/file-formats.md."""
     if not isinstance(heads, nn.Module):
         raise TypeError(f"heads must be a torch.nn.Module (bfa.torch.Heads), got {type(heads).__name__}")
     for member in ("intra", "inter"):
@@ -218,13 +218,13 @@ def _describe(heads: Any) -> _HeadsInfo:
 
 
 class Heads(nn.Module):
-    """Intra-IP and Inter-IP of BFA++ (SPEC §2), as a PyTorch module.
+    """Intra-IP and Inter-IP of BFA++ (docs/semantics.md), as a PyTorch module.
 
     ``intra``: D -> intra_hidden... -> 1, one logit per token row.
     ``inter``: V·D_c -> inter_hidden... -> V, one logit per view, on [c_0, ..., c_{V-1}].
     Both are ``nn.Sequential(Linear, act, Linear, ..., Linear)`` (Linear layers at indices
     0, 2, 4, ...), so ``state_dict()`` holds ``intra.0.weight`` [h, D], ``intra.0.bias`` [h],
-    ..., exactly the names and shapes the C++ loader reads (SPEC §9).
+    ..., exactly the names and shapes the C++ loader reads (docs/file-formats.md).
 
     Args:
         token_dim: D, the width of a token row.
@@ -288,7 +288,7 @@ class Heads(nn.Module):
         *,
         logits: bool = False,
     ) -> Tuple[torch.Tensor, torch.Tensor]:
-        """Scores of one observation [N, D] or a batch [B, N, D] (SPEC §2).
+        """Scores of one observation [N, D] or a batch [B, N, D] (docs/semantics.md).
 
         Args:
             tokens: [N, D] or [B, N, D], the V views stacked in raster order.
@@ -365,7 +365,7 @@ def _logits(
                 f"the inter head reads D_c={info.summary_dim} per view but without cls the "
                 f"summaries are token means of D={d} (pass cls [V, {info.summary_dim}])"
             )
-        # c_v = (1/N_v) Σ_{n∈v} t_n, in the heads' dtype (SPEC §1).
+        # c_v = (1/N_v) Σ_{n∈v} t_n, in the heads' dtype (docs/semantics.md).
         summaries = torch.stack([part.mean(dim=-2) for part in torch.split(x, sizes, dim=-2)], dim=-2)
     else:
         cls = _check_float_tensor(cls, "cls")
@@ -579,7 +579,7 @@ def _head_tensors(info: _HeadsInfo, dtype: Optional[torch.dtype]) -> list:
 
 def save_heads(heads: nn.Module, path: Any, *, dtype: Any = None) -> None:
     """Writes the heads to a safetensors file that the C++ loader, ``bfa.Heads.load`` and
-    ``bfa prune --weights`` read (SPEC §9).
+    ``bfa prune --weights`` read (docs/file-formats.md).
 
     Tensors ``intra.{k}.weight``/``bias`` and ``inter.{k}.weight``/``bias`` under their
     ``state_dict()`` names, ``__metadata__`` {"activation": ...}. ``torch.load_state_dict``
@@ -604,7 +604,7 @@ def save_heads(heads: nn.Module, path: Any, *, dtype: Any = None) -> None:
 
 def _read_safetensors(path: Any) -> Tuple[dict, dict]:
     """Reads a safetensors file into {name: CPU tensor} and its metadata, checking the
-    format rules of SPEC §9 that a reader needs (bounds, dtypes, shapes, tiling)."""
+    format rules of docs/file-formats.md that a reader needs (bounds, dtypes, shapes, tiling)."""
     name = os.fsdecode(path)
     with open(name, "rb") as f:
         raw = f.read()
@@ -616,6 +616,13 @@ def _read_safetensors(path: Any) -> Tuple[dict, dict]:
         raise bad(f"file has {len(raw)} bytes but a safetensors file has at least 8")
     (length,) = struct.unpack("<Q", raw[:8])
     if length > 100_000_000 or 8 + length > len(raw):
+        # No JSON object after the length: text, an image or random bytes, not a truncated
+        # or oversized safetensors header (the C++ reader's rule).
+        if raw[8:9] != b"{":
+            beyond = (f"more than the file's {len(raw)} bytes" if 8 + length > len(raw)
+                      else "above the cap of 100000000")
+            raise bad(f"not a safetensors file: its first 8 bytes, read as the header length, give "
+                      f"{length}, {beyond}, and no JSON header ('{{') follows them")
         raise bad(f"header length {length} exceeds the file's {len(raw) - 8} bytes after the length")
     try:
         header = json.loads(raw[8 : 8 + length].decode("utf-8"))
@@ -701,7 +708,7 @@ def _read_mlp(tensors: dict, prefix: str, activation: str, name: str, dtype: Any
 
 
 def load_heads(path: Any, *, dtype: Optional[torch.dtype] = None) -> Heads:
-    """Reads a heads file (SPEC §9; from :func:`save_heads`, ``bfa train`` or the C++
+    """Reads a heads file (docs/file-formats.md; from :func:`save_heads`, ``bfa train`` or the C++
     ``save_heads``) into a :class:`Heads` with the file's layer indices, so that
     ``state_dict()`` names are the file's. dtype: the parameters' dtype (default: the
     file's). Raises OSError when the file cannot be read, ValueError naming the path when

@@ -405,6 +405,17 @@ Parsed validate(const std::uint8_t* bytes, std::size_t size, const std::string& 
   }
   std::uint64_t n = 0;
   for (int i = 7; i >= 0; --i) n = (n << 8) | bytes[i];
+  // A length beyond the cap or the file, with no JSON object after it: the file
+  // is something else (text, an image, random bytes), and saying so helps more than the
+  // length its first 8 bytes happen to spell. A '{' at byte 8 is a safetensors header whose
+  // length is wrong or too large, and gets the precise message below.
+  const bool length_fits = n <= options.max_header_bytes && n <= size - 8;
+  if (!length_fits && (size == 8 || bytes[8] != '{')) {
+    refuse(file, "not a safetensors file: its first 8 bytes, read as the header length, give ", n,
+           n > size - 8 ? bfa::detail::concat(", more than the file's ", size, " bytes")
+                        : bfa::detail::concat(", above the cap of ", options.max_header_bytes),
+           ", and no JSON header ('{') follows them");
+  }
   if (n > options.max_header_bytes) {
     refuse(file, "header length ", n, " exceeds the cap of ", options.max_header_bytes,
            " bytes (LoadOptions::max_header_bytes)");

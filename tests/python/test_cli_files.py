@@ -158,6 +158,11 @@ def test_unreadable_files_raise_oserror(tmp_path):
         bfa.load_tokens(str(garbage))
     with pytest.raises(ValueError):
         bfa.SafetensorsFile.from_bytes(b"\x01\x00\x00\x00\x00\x00\x00\x00{")
+    text = tmp_path / "boxes.txt"
+    text.write_text("# episode frame view kind x0 y0 x1 y1\n0 12 0 object 1 2 3 4\n")
+    for read in (bfa.SafetensorsFile.load, bfa.load_tokens, bfa.load_scores):
+        with pytest.raises(ValueError, match=r"boxes.txt: not a safetensors file"):
+            read(str(text))
 
 
 def test_safetensors_reader_and_writer(tmp_path):

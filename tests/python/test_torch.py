@@ -362,6 +362,7 @@ def test_save_and_load_errors(tmp_path):
     cases = {
         "short": (raw[:5], "at least 8"),
         "length": ((10**9).to_bytes(8, "little") + raw[8:], "header length"),
+        "text": (b"# episode frame view kind x0 y0 x1 y1\n", r"not a safetensors file: .* give 7237130022902112291, more than the file's 38 bytes"),
         "json": (raw[:8] + b"\xff" + raw[9:], "not UTF-8 JSON"),
         "object": (raw[:8] + b"[" + raw[9:], "not UTF-8 JSON|not a JSON object"),
         "truncated": (raw[:-4], "data section"),
