@@ -1,8 +1,9 @@
-// Runs the `bfa` executable as a user would and checks SPEC §10: JSON on stdout, exit 0;
+// Runs the `bfa` executable as a user would and checks docs/cli.md: JSON on stdout, exit 0;
 // one line on stderr and exit 2 for usage errors, 1 for everything else.
 #include <gtest/gtest.h>
 
 #include <filesystem>
+#include <fstream>
 #include <nlohmann/json.hpp>
 #include <random>
 
@@ -122,6 +123,98 @@ TEST(Cli, StrategiesRunByName) {
   EXPECT_NE(r.err.find("reads token rows"), std::string::npos) << r.err;
   r = bfa_cli("select --strategy nope --scores " + tmp("s4.safetensors"));
   EXPECT_EQ(r.status, 2);
+}
+
+// A usage error points at the help of the command given, and that help explains it: the
+// strategies that need token rows or external scores are listed with where they run.
+TEST(Cli, UsageErrorsPointAtTheHelpThatExplainsThem) {
+  const ViewLayout layout{{2, 2}};
+  const std::vector<float> intra{0.1f, 0.9f, 0.4f, 0.6f}, inter{1.0f};
+  const std::string scores = tmp("hint_scores.safetensors");
+  io::save_scores(scores, layout, intra.data(), inter.data());
+  for (const char* s : {"dart", "pool"}) {
+    const CliRun r = bfa_cli(std::string("select --strategy ") + s + " --scores " + scores);
+    EXPECT_EQ(r.status, 2);
+    EXPECT_NE(r.err.find("reads token rows: run it with bfa prune"), std::string::npos) << r.err;
+    EXPECT_NE(r.err.find("(see bfa select --help)\n"), std::string::npos) << r.err;
+  }
+  CliRun r = bfa_cli("select --strategy topk_external --scores " + scores);
+  EXPECT_EQ(r.status, 2);
+  EXPECT_NE(r.err.find("external.{v}"), std::string::npos) << r.err;
+  EXPECT_NE(r.err.find("(see bfa select --help)"), std::string::npos) << r.err;
+  r = bfa_cli("prune --strategy topk_external --weights " + fixture("heads_gelu.safetensors") +
+              " --tokens " + fixture("tokens_gelu.safetensors"));
+  EXPECT_EQ(r.status, 2);
+  EXPECT_NE(r.err.find("(see bfa prune --help)"), std::string::npos) << r.err;
+  for (const char* cmd : {"select", "prune"}) {
+    r = bfa_cli(std::string(cmd) + " --help");
+    EXPECT_EQ(r.status, 0);
+    EXPECT_NE(r.out.find("pool (pooled rows) and dart read the token rows, so bfa prune runs them"),
+              std::string::npos)
+        << r.out;
+    EXPECT_NE(r.out.find("topk_external ranks your own per-token scores, given as external.{v}"),
+              std::string::npos)
+        << r.out;
+  }
+  // Before any command, and in a nested one.
+  r = bfa_cli("--no-such-option");
+  EXPECT_NE(r.err.find("(see bfa --help)"), std::string::npos) << r.err;
+  r = bfa_cli("viz overlay --output x.png");
+  EXPECT_EQ(r.status, 2);
+  EXPECT_NE(r.err.find("(see bfa viz overlay --help)"), std::string::npos) << r.err;
+}
+
+// Text or random bytes given where a safetensors file belongs are named as such, with the
+// path, by every command that reads one.
+TEST(Cli, TextAndRandomBytesAreNotSafetensorsFiles) {
+  const std::string text = tmp("boxes_not_st.txt");
+  std::ofstream(text) << "# episode frame view kind x0 y0 x1 y1\n0 12 0 object 1 2 3 4\n";
+  const std::string noise = tmp("noise_not_st.bin");
+  {
+    std::ofstream f(noise, std::ios::binary);
+    std::mt19937_64 rng(5);
+    for (int i = 0; i < 4096; ++i) f.put(char(i == 8 ? 'x' : (i == 7 ? 0x40 : rng() & 0xff)));
+  }
+  for (const std::string& path : {text, noise}) {
+    for (const std::string& args :
+         {"inspect " + path, "select --scores " + path,
+          "prune --weights " + path + " --tokens " + fixture("tokens_gelu.safetensors"),
+          "prune --weights " + fixture("heads_gelu.safetensors") + " --tokens " + path}) {
+      const CliRun r = bfa_cli(args);
+      EXPECT_EQ(r.status, 1) << args;
+      EXPECT_NE(r.err.find(path + ": not a safetensors file"), std::string::npos)
+          << args << "\n" << r.err;
+      EXPECT_EQ(r.err.find("max_header_bytes"), std::string::npos) << r.err;
+    }
+  }
+}
+
+// Boxes beyond the image they are given in are cut off; annotate says so on stderr, and
+// without --camera it names the likely cause.
+TEST(Cli, AnnotateWarnsAboutBoxesBeyondTheImage) {
+  const std::string boxes = tmp("warn_boxes.txt"), out = tmp("warn_labels.safetensors");
+  std::ofstream(boxes) << "0 0 0 object 100 60 150 110\n0 0 0 target 10 10 40 40\n"
+                          "0 1 1 target 0 0 20 20\n";
+  const std::string base = "annotate --boxes " + boxes + " --grid 8x8 --patch 14 --wrist '' " +
+                           "--views 2 --output " + out;
+  CliRun r = bfa_cli(base);  // 160x120 camera boxes read as 112x112 encoder pixels
+  ASSERT_EQ(r.status, 0) << r.err;
+  EXPECT_NO_THROW(nlohmann::json::parse(r.out));
+  EXPECT_EQ(r.err,
+            "bfa annotate: warning: 1 of 2 boxes of view 0 reach beyond its 112x112 encoder input "
+            "(--grid x --patch; boxes reach x1=150, y1=110): without --camera the boxes are taken "
+            "in encoder pixels and cut off at its edge; boxes in camera pixels need --camera WxH\n");
+  r = bfa_cli(base + " --camera 160x120");
+  ASSERT_EQ(r.status, 0) << r.err;
+  EXPECT_EQ(r.err, "");
+  r = bfa_cli(base + " --camera 140x100");
+  ASSERT_EQ(r.status, 0) << r.err;
+  EXPECT_EQ(r.err,
+            "bfa annotate: warning: 1 of 2 boxes of view 0 reach beyond its 140x100 camera image "
+            "(--camera; boxes reach x1=150, y1=110); their parts outside it label nothing\n");
+  // The warning changes nothing in the labels: the boxes are cut as before.
+  const io::SafetensorsFile f = io::SafetensorsFile::load(out);
+  EXPECT_TRUE(f.find("patch.0"));
 }
 
 // Issue 16: every numeric option refuses an empty, non-numeric, non-finite or

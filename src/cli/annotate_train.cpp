@@ -128,10 +128,48 @@ std::string roles_text(const CameraRoles& r) {
   return out;
 }
 
+// Boxes that reach beyond the image they are given in are cut off at its edge without a
+// word from the library; often the cause is boxes in camera pixels with no --camera. One
+// warning per view on stderr (stdout stays the JSON result), and the labels as before.
+void warn_boxes_outside(const BoxTable& boxes, const AnnotationConfig& config, bool camera) {
+  const std::size_t V = config.views.size();
+  std::vector<Index> outside(V, 0), total(V, 0);
+  std::vector<double> max_x(V, 0), max_y(V, 0);
+  for (const LabeledBox& b : boxes.boxes) {
+    if (b.view < 0 || std::size_t(b.view) >= V || b.box.empty()) continue;
+    const std::size_t v = std::size_t(b.view);
+    const ViewGeometry& g = config.views[v];
+    const double w = camera ? double(g.resize.src_width()) : double(g.grid.cols * g.patch.width);
+    const double h = camera ? double(g.resize.src_height()) : double(g.grid.rows * g.patch.height);
+    ++total[v];
+    max_x[v] = std::max(max_x[v], b.box.x1);
+    max_y[v] = std::max(max_y[v], b.box.y1);
+    if (b.box.x0 < 0 || b.box.y0 < 0 || b.box.x1 > w || b.box.y1 > h) ++outside[v];
+  }
+  for (std::size_t v = 0; v < V; ++v) {
+    if (outside[v] == 0) continue;
+    const ViewGeometry& g = config.views[v];
+    std::cerr << "bfa annotate: warning: " << outside[v] << " of " << total[v] << " boxes of view "
+              << v << " reach beyond ";
+    if (camera) {
+      std::cerr << "its " << g.resize.src_width() << "x" << g.resize.src_height()
+                << " camera image (--camera; boxes reach x1=" << max_x[v] << ", y1=" << max_y[v]
+                << "); their parts outside it label nothing\n";
+    } else {
+      std::cerr << "its " << g.grid.cols * g.patch.width << "x" << g.grid.rows * g.patch.height
+                << " encoder input (--grid x --patch; boxes reach x1=" << max_x[v]
+                << ", y1=" << max_y[v]
+                << "): without --camera the boxes are taken in encoder pixels and cut off at "
+                   "its edge; boxes in camera pixels need --camera WxH\n";
+    }
+  }
+}
+
 void run_annotate(const AnnotateArgs& a) {
   const AnnotationConfig config = make_config(a);
   io::check_output_path(a.output, {a.boxes, a.phases});
   const BoxTable boxes = load_boxes(a.boxes);
+  warn_boxes_outside(boxes, config, !a.camera.empty());
   std::optional<PhaseTable> phases;
   if (!a.phases.empty()) phases = load_phase_intervals(a.phases);
   const std::vector<EpisodeLabels> episodes = annotate(boxes, config, phases ? &*phases : nullptr);

@@ -1,7 +1,8 @@
-// bfa: the command-line face of the library (SPEC §10).
+// bfa: the command-line face of the library (docs/cli.md).
 #include <csignal>
 #include <iostream>
 #include <string>
+#include <vector>
 
 #include "../io/messages.hpp"
 #include "bfa/error.hpp"
@@ -16,6 +17,19 @@ constexpr std::size_t kMaxErrorBytes = 2000;
 
 std::string one_line(const std::string& s) {
   return bfa::io::messages::shown(s, kMaxErrorBytes);
+}
+
+// Where a usage error is explained: the help of the command given (`bfa select --help`,
+// `bfa viz overlay --help`), which lists its options; `bfa --help` before any command.
+std::string help_hint(const CLI::App& app) {
+  std::string name = "bfa";
+  const CLI::App* a = &app;
+  for (std::vector<CLI::App*> subs = a->get_subcommands(); !subs.empty();
+       subs = a->get_subcommands()) {
+    a = subs.front();
+    name += " " + a->get_name();
+  }
+  return " (see " + name + " --help)";
 }
 
 }  // namespace
@@ -47,10 +61,10 @@ int main(int argc, char** argv) {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
     if (e.get_exit_code() == 0) return app.exit(e);  // --help, --version
-    std::cerr << "bfa: " << one_line(e.what()) << " (see bfa --help)\n";
+    std::cerr << "bfa: " << one_line(e.what()) << help_hint(app) << "\n";
     return 2;
   } catch (const bfa::cli::UsageError& e) {
-    std::cerr << "bfa: " << one_line(e.what()) << " (see bfa --help)\n";
+    std::cerr << "bfa: " << one_line(e.what()) << help_hint(app) << "\n";
     return 2;
   } catch (const std::exception& e) {
     std::cerr << "bfa: " << one_line(e.what()) << "\n";

@@ -130,9 +130,12 @@ void add_selection_options(CLI::App& cmd, SelectionArgs& a) {
       ->capture_default_str();
   cmd.add_flag("--no-saw", a.no_saw, "turn spatial adaptive weighting off (R = S_intra)");
   cmd.add_option("--strategy", a.strategy,
-                 "selection strategy: bfapp (BFA++), or a baseline/ablation of "
-                 "docs/strategies.md; all keep the same K except adaptive_ratio (adaptive) "
-                 "and pool (pooled rows)")
+                 "selection strategy (docs/strategies.md): bfapp (BFA++); the ablations and "
+                 "baselines no_inter, view_budget, flat, no_saw, random (--seed) and "
+                 "adaptive_ratio (a variable K) run from scores in both select and prune; "
+                 "pool (pooled rows) and dart read the token rows, so bfa prune runs them; "
+                 "topk_external ranks your own per-token scores, given as external.{v} "
+                 "[H_v, W_v] tensors in the scores file, so bfa select runs it")
       ->check(CLI::IsMember(strategy_names()))
       ->capture_default_str();
   cmd.add_option("--seed", a.seed, "seed of the random strategy")->capture_default_str();
