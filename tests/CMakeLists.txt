@@ -90,6 +90,18 @@ if(TARGET bfa_cli)
   target_link_libraries(bfa_cli_pipeline_tests PRIVATE nlohmann_json::nlohmann_json)
   target_compile_definitions(bfa_cli_pipeline_tests PRIVATE BFA_CLI_PATH="$<TARGET_FILE:bfa_cli>")
   add_dependencies(bfa_cli_pipeline_tests bfa_cli)
+  # docs/walkthrough.md followed as a user would: every command run, every output shown
+  # compared (walkthrough_test.py says how); the matcher's own check that it can fail.
+  find_program(BFA_DOC_PYTHON python3 PATHS /usr/bin NO_DEFAULT_PATH)
+  if(BFA_DOC_PYTHON)
+    add_test(NAME walkthrough.doc
+             COMMAND ${BFA_DOC_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/walkthrough_test.py
+                     --bfa $<TARGET_FILE:bfa_cli> --doc ${PROJECT_SOURCE_DIR}/docs/walkthrough.md
+                     --work ${CMAKE_CURRENT_BINARY_DIR}/tmp/walkthrough)
+    add_test(NAME walkthrough.matcher
+             COMMAND ${BFA_DOC_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/walkthrough_test.py --self-test)
+    set_tests_properties(walkthrough.doc PROPERTIES TIMEOUT 300)
+  endif()
 endif()
 # The kernels with an AVX-512 path (SAW, the float pass, the k-th largest) and the heads'
 # chunked pass (whose bits depend on the GEMM's register blocks) again, built for this
