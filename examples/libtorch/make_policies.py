@@ -6,11 +6,11 @@ Real widths, configurable depth (Debian python3-torch only, run with /usr/bin/py
   write    --policy pi0|rdt --out DIR [--enc-layers N] [--backbone-layers N]
            [--expert-layers N] [--dtype f32|bf16] [--seed S]
            writes DIR/<policy>.pt (TorchScript) and DIR/<policy>_heads.safetensors
-           (the BFA++ heads, SPEC §9 names; the module carries the same heads as its
+           (the BFA++ heads, docs/file-formats.md names; the module carries the same heads as its
            `heads` method for the runtime-scores mode)
   check    --policy pi0|rdt --dir DIR --dump DUMP.safetensors
            reads what the C++ step wrote (inputs, encoder output, kept indices, actions)
-           and checks: (1) kept equals an independent implementation of SPEC §2-4 on the
+           and checks: (1) kept equals an independent implementation of docs/semantics.md on the
            encoder output, (2) the actions equal this Python reference of the same step
            given the same kept indices (max abs difference <= 1e-5).
 
@@ -391,7 +391,7 @@ class Rdt(nn.Module):
 
 # ----------------------------------------------------------------------------- files
 def write_safetensors(path, tensors, metadata=None):
-    """SPEC §9: 8-byte little-endian header length, JSON header, raw little-endian data."""
+    """docs/file-formats.md: 8-byte little-endian header length, JSON header, raw little-endian data."""
     header, blobs, offset = {}, [], 0
     if metadata:
         header["__metadata__"] = metadata
@@ -433,7 +433,7 @@ def read_safetensors(path):
 
 
 def heads_state(heads: TorchHeads):
-    """The heads under SPEC §9 names (intra.0/intra.2, inter.0/inter.2)."""
+    """The heads under docs/file-formats.md names (intra.0/intra.2, inter.0/inter.2)."""
     return {k: v.detach().float().numpy() for k, v in heads.state_dict().items()}
 
 
@@ -482,7 +482,7 @@ def default_alpha(v):
 
 
 def reference_scores(heads, tokens, views):
-    """SPEC §2 in float64 from the heads file: S_intra per row, S_inter per view."""
+    """The heads (docs/semantics.md) in float64 from the heads file: S_intra per row, S_inter per view."""
     t = torch.from_numpy(tokens.astype(np.float64))
     w = {k: torch.from_numpy(v.astype(np.float64)) for k, v in heads.items()}
 
@@ -496,7 +496,7 @@ def reference_scores(heads, tokens, views):
 
 
 def reference_select(intra, inter, grids, alpha, beta, eps=0.01):
-    """SPEC §3-4, written out directly: SAW with minmax normalisation, local top keep_v by
+    """SAW and the selection (docs/semantics.md), written out directly: SAW with minmax normalisation, local top keep_v by
     R, global top K by F = S_inter·Ŝ; ties to the smaller global index."""
     survivors, fvals, off = [], [], 0
     for v, (h, w) in enumerate(grids):
@@ -569,11 +569,11 @@ def cmd_check(a):
     rtol = 2.0 ** -7 if bf16 else 1e-5
     report("encoder output", np.allclose(enc, tokens_np, rtol=rtol, atol=1e-5),
            f"max |diff| {np.abs(enc - tokens_np).max():.3g} ({'bf16' if bf16 else 'f32'})")
-    # (2) kept = SPEC §2-4 on the encoder output, independently.
+    # (2) kept = the method (docs/semantics.md) on the encoder output, independently.
     intra, inter = reference_scores(heads, tokens_np, len(grids))
     ref = reference_select(intra, inter, grids, alpha, beta)
     kept = d["kept"].astype(np.int64)
-    report("kept = SPEC §2-4 on the encoder output", np.array_equal(ref, kept),
+    report("kept = the method (docs/semantics.md) on the encoder output", np.array_equal(ref, kept),
            f"K={len(kept)}, {len(np.setxor1d(ref, kept))} indices differ")
     # (3) the pruned step's actions = the Python reference given the same kept.
     tokens = torch.from_numpy(tokens_np).to(m.projector.weight.dtype if a.policy == "pi0"
@@ -588,7 +588,7 @@ def cmd_check(a):
         s_intra, s_inter = m.score(tokens)
     ref_s = reference_select(s_intra.double().numpy(), s_inter.double().numpy(), grids, alpha, beta)
     kept_s = d["kept_scores"].astype(np.int64)
-    report("scores-mode kept = SPEC §3-4 on the module's scores", np.array_equal(ref_s, kept_s),
+    report("scores-mode kept = SAW and selection (docs/semantics.md) on the module's scores", np.array_equal(ref_s, kept_s),
            f"{len(np.setxor1d(ref_s, kept_s))} indices differ")
     act_s = reference_actions(a.policy, m, d, tokens, kept_s, "")
     diff = np.abs(act_s - d["actions_scores"]).max()

@@ -1173,7 +1173,7 @@ void bind_core(py::module_& m) {
 
   // ---- layout
   py::class_<ViewLayout>(m, "ViewLayout", R"doc(
-V views, each a grid of H_v x W_v patches, stacked view after view (SPEC §1).
+V views, each a grid of H_v x W_v patches, stacked view after view (docs/semantics.md).
 
 Token n of view v sits at (r, c) with n = r*W_v + c; its global index is g = off_v + n.
 
@@ -1248,7 +1248,7 @@ Token n of view v sits at (r, c) with n = r*W_v + c; its global index is g = off
 
   // ---- selection options
   py::class_<SelectionOptions>(m, "SelectionOptions", R"doc(
-Options of the BFA++ selection (SPEC §3-4).
+Options of the BFA++ selection (docs/semantics.md).
 
 alpha          per-view local drop ratios in [0, 1]; None: default_alpha(V)
 beta           global drop ratio in [0, 1) (0.5)
@@ -1290,7 +1290,7 @@ strict         non-finite scores raise NonFiniteError instead of being replaced 
 
   // ---- selection result
   py::class_<PySelection>(m, "Selection", R"doc(
-The result of a selection (SPEC §4), owned by Python.
+The result of a selection (docs/semantics.md), owned by Python.
 
 kept               int64 [K]: global token indices, ascending (position ids, index_select)
 kept_per_view      int64 [V]: how many of them each view keeps (sums to K)
@@ -1328,7 +1328,7 @@ side               the pruned side arrays (Pruner.prune), in the order given
 
   py::class_<PySelector>(m, "Selector", R"doc(
 Scores -> Selection: non-finite handling, SAW and normalisation, hierarchical selection
-(SPEC §3-4), for a runtime that runs the heads elsewhere.
+(docs/semantics.md), for a runtime that runs the heads elsewhere.
 
     sel = Selector(layout, SelectionOptions()).select(intra, inter)
 
@@ -1346,7 +1346,7 @@ double sums). Thread safety: calls on one object are serialised.
 
   // ---- heads
   py::class_<PyHeads>(m, "Heads", R"doc(
-The two importance heads (SPEC §2): intra D -> 1 per token, inter V*D_c -> V, each a chain
+The two importance heads (docs/semantics.md): intra D -> 1 per token, inter V*D_c -> V, each a chain
 of Linear layers with one activation between them, then a sigmoid. Held in float64.
 
 Tensor names are PyTorch's state_dict names (intra.{k}.weight [out, in], intra.{k}.bias,
@@ -1425,7 +1425,7 @@ inter.{k}.weight, inter.{k}.bias, k the nn.Sequential indices 0, 2, 4, ...).
 
   // ---- pruner
   py::class_<PyPruner>(m, "Pruner", R"doc(
-BFA++ end to end: heads -> SAW -> hierarchical selection -> the kept rows (SPEC §2-4).
+BFA++ end to end: heads -> SAW -> hierarchical selection -> the kept rows (docs/semantics.md).
 
     pruner = Pruner(heads, layout, SelectionOptions(), max_batch=1, threads=1)
     pruned, sel = pruner.prune(tokens)          # tokens [N, D] -> pruned [K, D]
@@ -1522,7 +1522,7 @@ d_cls               d_summaries when cls was given, else None
   m.def("aux_loss", &py_aux_loss, py::arg("heads"), py::arg("tokens"), py::arg("patch_labels"),
         py::arg("view_labels"), py::arg("layout"), py::arg("cls") = py::none(),
         py::arg("lambda_inter") = 0.1, py::arg("lambda_intra") = 0.1, R"doc(
-The auxiliary loss of BFA++ post-training (SPEC §6, train.hpp) and all its gradients, in
+The auxiliary loss of BFA++ post-training (docs/training.md, train.hpp) and all its gradients, in
 float64.
 
 tokens        [N, D] or [B, N, D]

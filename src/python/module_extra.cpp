@@ -228,7 +228,7 @@ strategies that do not use them.
       .def("__len__", &StrategyResult::size);
 
   py::class_<PyStrategy>(m, "Strategy", R"doc(
-One token-reduction strategy (SPEC §8) for a fixed layout; make it with make_strategy.
+One token-reduction strategy (docs/strategies.md) for a fixed layout; make it with make_strategy.
 run(intra=None, inter=None, tokens=None, external=None) reads what `needs` names (scores
 as float32, tokens [N, D]) and returns a StrategyResult.
 )doc")
@@ -309,7 +309,7 @@ as float32, tokens [N, D]) and returns a StrategyResult.
       .def_readwrite("height", &PatchSize::height);
 
   py::class_<ImageResize>(m, "ImageResize", R"doc(
-The encoder's resize from camera pixels to its input (SPEC §7). ImageResize() is the
+The encoder's resize from camera pixels to its input (docs/annotation.md). ImageResize() is the
 identity (boxes already in encoder pixels); plain(...) scales x and y independently;
 with_pad(...) is openpi's resize_with_pad (fit, centre, pad).
 )doc")
@@ -362,7 +362,7 @@ with_pad(...) is openpi's resize_with_pad (fit, centre, pad).
       py::arg("mask"), py::arg("grid"), py::arg("patch"), py::arg("resize") = ImageResize(),
       "Patch labels [H*W] from a pixel mask [height, width] (uint8/bool, nonzero = set).");
 
-  py::enum_<Phase>(m, "Phase", "An arm's phase in a frame (SPEC §7).")
+  py::enum_<Phase>(m, "Phase", "An arm's phase in a frame (docs/annotation.md).")
       .value("idle", Phase::idle)
       .value("approaching", Phase::approaching)
       .value("starting_operation", Phase::starting_operation)
@@ -600,7 +600,7 @@ metadata grids. FeaturesFile.open validates it; tokens(e) / cls(e) read one epis
 
   // ================================================================ raw safetensors
   py::class_<io::SafetensorsFile>(m, "SafetensorsFile", R"doc(
-A validated safetensors file (SPEC §9): every rule is checked on load, errors name the file.
+A validated safetensors file (docs/file-formats.md): every rule is checked on load, errors name the file.
 tensors: the names; metadata: dict; tensor(name): float64 numpy copy; info(name): dtype and shape.
 )doc")
       .def_static(
