@@ -1,6 +1,6 @@
 #pragma once
 /// @file annotate.hpp
-/// Offline supervision for the two importance heads (SPEC §7; the paper's "Offline
+/// Offline supervision for the two importance heads (docs/annotation.md; the paper's "Offline
 /// Two-Level Importance Annotation"): 0/1 patch labels from boxes or masks, the encoder's
 /// resize (plain or openpi's resize-with-pad), 0/1 view labels from arm phases or from
 /// gripper/object overlap, the plain-text phase-interval and box files, and one call that
@@ -146,7 +146,8 @@ class ImageResize {
 // ------------------------------------------------------------------------------------
 // Patch labels
 
-/// Patch labels from boxes (SPEC §7): label n = r*W + c is 1 when patch (r, c) meets some
+/// Patch labels from boxes (docs/annotation.md): label n = r*W + c is 1 when patch (r, c) meets
+/// some
 /// box with positive area, else 0.
 ///
 /// With a resize, boxes are in the camera image's pixels: each box is first clipped to the
@@ -293,7 +294,7 @@ void view_labels_from_phases(const CameraRoles& roles, const std::vector<Phase>&
                              Eigen::Ref<VectorX<float>> out);
 VectorX<float> view_labels_from_phases(const CameraRoles& roles, const std::vector<Phase>& phases);
 
-/// Interaction from boxes (SPEC §7): true when some gripper box overlaps some object box
+/// Interaction from boxes (docs/annotation.md): true when some gripper box overlaps some object box
 /// with positive area (both in the head view's pixels; overlap is the same before and
 /// after a resize, so no mapping is needed).
 bool boxes_interact(const std::vector<Box>& gripper_boxes,

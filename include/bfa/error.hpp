@@ -14,19 +14,19 @@
 
 namespace bfa {
 
-/// Bad shapes or configuration given to a public entry point (SPEC §5).
+/// Bad shapes or configuration given to a public entry point (docs/semantics.md).
 class InvalidArgument : public std::invalid_argument {
  public:
   using std::invalid_argument::invalid_argument;
 };
 
-/// A non-finite score met while the strict option is set (SPEC §5).
+/// A non-finite score met while the strict option is set (docs/semantics.md).
 class NonFiniteError : public InvalidArgument {
  public:
   using InvalidArgument::InvalidArgument;
 };
 
-/// A file (or an in-memory image of one) that breaks its format (SPEC §9).
+/// A file (or an in-memory image of one) that breaks its format (docs/file-formats.md).
 /// The message names the file and the rule it breaks.
 class FormatError : public InvalidArgument {
  public:

@@ -1,6 +1,6 @@
 #pragma once
 /// @file heads.hpp
-/// The two importance heads of BFA++ (SPEC §2) and the per-view summary vectors.
+/// The two importance heads of BFA++ (docs/semantics.md) and the per-view summary vectors.
 ///
 /// Intra-IP f_intra: R^D -> 1 logit per token row; S_intra = σ(f_intra(t)).
 /// Inter-IP f_inter: R^{V·D_c} -> V logits on [c_0, ..., c_{V-1}]; S_inter = σ(·) per view.
@@ -40,7 +40,7 @@ void add_rows(const Scalar* rows, Index count, Index row_stride, Index dim, Scal
 }
 }  // namespace detail
 
-/// The per-view means of SPEC §1 built up from ranges of rows, so that a caller streaming
+/// The per-view means (docs/semantics.md) built up from ranges of rows, so that a caller streaming
 /// the tokens in chunks (Pruner, next to the intra head's GEMM) sums each chunk while it
 /// is in cache. `start`, then `add` every row once, in ascending order, then `finish`:
 /// the bits are those of `mean_summaries`, however the rows are split.
@@ -70,7 +70,7 @@ struct MeanSummaries {
   }
 };
 
-/// c_v = mean of view v's token rows, for every view (SPEC §1).
+/// c_v = mean of view v's token rows, for every view (docs/semantics.md).
 /// @param[in]  tokens   N x D, view-major raster order, any row stride
 /// @param[out] summary  V x D, row-major dense (caller memory)
 /// Accumulates in Scalar in row order; allocation-free: every column is summed from 0 over
@@ -162,7 +162,7 @@ struct Heads {
     return ws;
   }
 
-  /// Scores one observation (SPEC §2): S_intra = σ(f_intra) of every token row into
+  /// Scores one observation (docs/semantics.md): S_intra = σ(f_intra) of every token row into
   /// ws.intra(), S_inter = σ(f_inter([c_0, ..., c_{V-1}])) into ws.inter(). Allocation-free.
   /// @param tokens  N x D of `layout`, view-major raster order, any row stride; float,
   ///                double, Eigen::half or Eigen::bfloat16 (converted chunk by chunk)

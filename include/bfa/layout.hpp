@@ -1,7 +1,7 @@
 #pragma once
 /// @file layout.hpp
 /// `ViewLayout`: V views, each a grid of H_v x W_v patches, stacked view after view
-/// (SPEC §1): token n of view v sits at (r, c) with n = r*W_v + c, and its global
+/// (docs/semantics.md): token n of view v sits at (r, c) with n = r*W_v + c, and its global
 /// index is g = off_v + n.
 
 #include <cstddef>

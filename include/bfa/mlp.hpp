@@ -1,6 +1,6 @@
 #pragma once
 /// @file mlp.hpp
-/// `Mlp<Scalar>`: the affine chain both importance heads are made of (SPEC §2).
+/// `Mlp<Scalar>`: the affine chain both importance heads are made of (docs/semantics.md).
 ///
 /// L >= 1 layers y = W x + b with W stored [out, in] as torch.nn.Linear stores it, one
 /// activation between consecutive layers and none after the last. The forward pass runs

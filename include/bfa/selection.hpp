@@ -1,6 +1,6 @@
 #pragma once
 /// @file selection.hpp
-/// Hierarchical local/global selection (SPEC §4), usable on its own from scores.
+/// Hierarchical local/global selection (docs/semantics.md), usable on its own from scores.
 ///
 /// 1. Local: in view v keep keep_v = N_v − ⌊α_v·N_v + 1e-9⌋ tokens with the largest Ŝ.
 /// 2. Global: M = Σ keep_v survivors, F = S_inter[v]·Ŝ[v,n]; keep K = M − ⌊β·M + 1e-9⌋

@@ -1,6 +1,6 @@
 #pragma once
 /// @file spatial_weighting.hpp
-/// Spatial adaptive weighting (SAW, SPEC §3, the paper's Eq. 3) and the three
+/// Spatial adaptive weighting (SAW, docs/semantics.md, the paper's Eq. 3) and the three
 /// normalisations.
 ///
 ///     R[v,n] = Σ_{i<N_v} S_intra[v,i] / (‖p_n − p_i‖₂ + ε)
@@ -86,7 +86,8 @@ struct SawOptions {
   Normalization normalization = Normalization::minmax;
 };
 
-/// Ŝ of one value x of a view whose R has the extremes mn and mx (SPEC §3), literally the
+/// Ŝ of one value x of a view whose R has the extremes mn and mx (docs/semantics.md), literally
+/// the
 /// formula `normalize` applies.
 inline double normalized_value(Normalization mode, double x, double mn, double mx) noexcept {
   switch (mode) {
@@ -114,7 +115,7 @@ inline void normalize(Normalization mode, double* r, Index n, double mn, double 
   }
 }
 
-/// Normalises r[0..n) in place as SPEC §3 says.
+/// Normalises r[0..n) in place as docs/semantics.md says.
 inline void normalize(Normalization mode, double* r, Index n) noexcept {
   if (n == 0 || mode == Normalization::none) return;
   const auto [lo, hi] = std::minmax_element(r, r + n);

@@ -1,6 +1,6 @@
 #pragma once
 /// @file strategies.hpp
-/// The ablation and baseline strategies of SPEC §8 behind one interface and one result
+/// The ablation and baseline strategies (docs/strategies.md) behind one interface and one result
 /// type, selectable by name, so that they can be compared row by row as in the paper's
 /// ablation table (Table "Ablation on components and method of BFA++ with π0").
 ///
@@ -13,11 +13,12 @@
 /// | `pool`          | Adaptive Pooling          | P ≤ K pooled rows             |
 /// | `random`        | Random Drop               | K indices                     |
 /// | `adaptive_ratio`| Adaptive Ratio Drop       | 1 … N indices (adaptive)      |
-/// | `bfapp`         | Our BFA++ (SPEC §4)       | K indices                     |
+/// | `bfapp`         | Our BFA++                 | K indices                     |
 /// | `dart`          | DART (main comparison)    | K indices                     |
 /// | `topk_external` | FastV-style external      | K indices                     |
 ///
-/// K is the budget of SPEC §4, a function of (N_v, α, β) only, the same for every
+/// K is the budget of the BFA++ selection (docs/semantics.md), a function of (N_v, α, β)
+/// only, the same for every
 /// strategy. The exact rule of each strategy, every tie, and its allocation behaviour are
 /// written out in docs/strategies.md.
 ///
@@ -72,7 +73,7 @@ struct ScoreSpan {
 };
 
 /// Everything a strategy may read. Each strategy reads only what `Strategy::needs()`
-/// names; the others may stay empty. All orders are view-major raster (SPEC §1).
+/// names; the others may stay empty. All orders are view-major raster (docs/semantics.md).
 struct StrategyInputs {
   ScoreSpan intra;         ///< N scores S_intra (sigmoid outputs of the intra head)
   ScoreSpan inter;         ///< V scores S_inter
@@ -158,7 +159,8 @@ class Strategy {
   OutputKind output_kind() const noexcept { return kind_; }
   /// True when the output count depends on the scores.
   bool adaptive_size() const noexcept { return adaptive_; }
-  /// K of SPEC §4 (from N_v, α, β), the budget every strategy is given.
+  /// K of the BFA++ selection (docs/semantics.md; from N_v, α, β), the budget every
+  /// strategy is given.
   Index budget() const noexcept { return budget_; }
   /// Outputs every run writes: K for the index strategies, P ≤ K for `pool`, and an
   /// upper bound (N) for `adaptive_ratio`.

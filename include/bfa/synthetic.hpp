@@ -13,7 +13,7 @@
 /// target's but in another direction, so "anything that is not background" is the wrong
 /// detector and the intra head has something to learn.
 ///
-/// Ground truth follows SPEC §7 through annotate.hpp: patch labels are
+/// Ground truth follows docs/annotation.md through annotate.hpp: patch labels are
 /// patch_labels_from_boxes over the gripper and target boxes of each view; view labels
 /// are view_labels_from_phases (head always 1, a wrist camera 1 exactly while its arm is
 /// in starting-operation or moving-with-object). The scene model is written out in
@@ -67,9 +67,9 @@ struct ViewBoxes {
 
 /// One time step.
 struct Frame {
-  RowMatrixX<float> tokens;         ///< N x D, view-major raster order (SPEC §1)
+  RowMatrixX<float> tokens;         ///< N x D, view-major raster order (docs/semantics.md)
   std::vector<float> patch_labels;  ///< N, 0/1: patch meets a gripper or target box
-  std::vector<float> view_labels;   ///< V, 0/1 (SPEC §7)
+  std::vector<float> view_labels;   ///< V, 0/1 (docs/annotation.md)
   std::vector<Phase> phases;        ///< one per arm
   std::vector<ViewBoxes> boxes;     ///< one per view
 };

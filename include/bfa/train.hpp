@@ -1,6 +1,6 @@
 #pragma once
 /// @file train.hpp
-/// Training support for the two importance heads (SPEC §6): the BCE auxiliary losses of
+/// Training support for the two importance heads (docs/training.md): the BCE auxiliary losses of
 /// BFA++ post-training, their gradients with respect to every head parameter and to the
 /// encoder outputs (token rows and summary vectors), Adam, and fitting the heads on
 /// frozen features.
@@ -439,7 +439,7 @@ AuxLoss aux_loss(const Heads<Scalar>& heads, const ViewLayout& layout,
 /// One observation of frozen encoder features with its labels.
 template <class Scalar>
 struct Example {
-  RowMatrixX<Scalar> tokens;     ///< N × D, view-major raster order (SPEC §1)
+  RowMatrixX<Scalar> tokens;     ///< N × D, view-major raster order (docs/semantics.md)
   RowMatrixX<Scalar> cls;        ///< V × D_c CLS rows, or empty: summaries are token means
   VectorX<Scalar> intra_labels;  ///< N targets in [0, 1]
   VectorX<Scalar> inter_labels;  ///< V targets in [0, 1]
@@ -644,7 +644,7 @@ struct EvalMetrics {
   double token_recall = 0.0;     ///< TP / (TP + FN) over tokens
   double token_precision = 0.0;  ///< TP / (TP + FP) over tokens
   /// Per example, take its k = #relevant tokens with the largest intra logits (ties: the
-  /// smaller index, SPEC §4) and count the relevant ones; Σ hits / Σ k. Threshold-free:
+  /// smaller index, docs/semantics.md) and count the relevant ones; Σ hits / Σ k. Threshold-free:
   /// it asks whether the ranking the pruner uses puts the relevant tokens first.
   double topk_recall = 0.0;
   double view_accuracy = 0.0;  ///< fraction of (example, view) pairs with the right side of 0.5

@@ -1,10 +1,11 @@
 #pragma once
 /// @file io/safetensors.hpp
-/// Validated safetensors reader and writer (SPEC §9).
+/// Validated safetensors reader and writer (docs/file-formats.md).
 ///
 /// A safetensors file is an 8-byte little-endian header length N, N bytes of UTF-8 JSON
 /// describing every tensor (dtype, shape, byte range in the data section), then the raw
-/// little-endian data. The reader trusts none of it: every rule of SPEC §9 is checked in
+/// little-endian data. The reader trusts none of it: every rule of docs/file-formats.md is
+/// checked in
 /// `load` / `from_memory`, so a `SafetensorsFile` that exists is one whose every tensor
 /// lies inside its bytes, and no later accessor can read out of bounds. The rules and the
 /// choices made where the format is silent are listed in docs/file-formats.md.
@@ -108,7 +109,7 @@ class TensorView {
 /// A validated safetensors file: its tensor table, its metadata, and its bytes, read
 /// into memory (`load`) or handed over (`from_memory`).
 ///
-/// Every rule of SPEC §9 is checked before the object exists; a violation is a
+/// Every rule of docs/file-formats.md is checked before the object exists; a violation is a
 /// `bfa::FormatError` whose message starts with the file's name and states the rule.
 /// @note Thread safety: immutable after construction; concurrent reads are safe.
 class SafetensorsFile {

@@ -1,6 +1,6 @@
 #pragma once
 /// @file io/tokens.hpp
-/// Token dumps and score files (SPEC §9), the inputs of `bfa prune` and `bfa select`.
+/// Token dumps and score files (docs/file-formats.md), the inputs of `bfa prune` and `bfa select`.
 ///
 /// Tokens: `tokens.{v}` [H_v, W_v, D] for v = 0 … V−1 (the grid is the tensor's shape),
 /// optional `cls` [V, D_c]. Scores: `intra.{v}` [H_v, W_v] sigmoid scores, `inter` [V].
