@@ -146,8 +146,7 @@ class ImageResize {
 // ------------------------------------------------------------------------------------
 // Patch labels
 
-/// Patch labels from boxes (docs/annotation.md): label n = r*W + c is 1 when patch (r, c) meets
-/// some
+/// Patch labels from boxes (docs/annotation.md): n = r*W + c is 1 when patch (r, c) meets some
 /// box with positive area, else 0.
 ///
 /// With a resize, boxes are in the camera image's pixels: each box is first clipped to the

@@ -86,8 +86,7 @@ struct SawOptions {
   Normalization normalization = Normalization::minmax;
 };
 
-/// Ŝ of one value x of a view whose R has the extremes mn and mx (docs/semantics.md), literally
-/// the
+/// Ŝ of one value x of a view whose R has extremes mn and mx (docs/semantics.md), literally the
 /// formula `normalize` applies.
 inline double normalized_value(Normalization mode, double x, double mn, double mx) noexcept {
   switch (mode) {

@@ -17,8 +17,7 @@
 /// | `dart`          | DART (main comparison)    | K indices                     |
 /// | `topk_external` | FastV-style external      | K indices                     |
 ///
-/// K is the budget of the BFA++ selection (docs/semantics.md), a function of (N_v, α, β)
-/// only, the same for every
+/// K is the BFA++ budget (docs/semantics.md), a function of (N_v, α, β) only, the same for every
 /// strategy. The exact rule of each strategy, every tie, and its allocation behaviour are
 /// written out in docs/strategies.md.
 ///
@@ -159,8 +158,7 @@ class Strategy {
   OutputKind output_kind() const noexcept { return kind_; }
   /// True when the output count depends on the scores.
   bool adaptive_size() const noexcept { return adaptive_; }
-  /// K of the BFA++ selection (docs/semantics.md; from N_v, α, β), the budget every
-  /// strategy is given.
+  /// K of docs/semantics.md (from N_v, α, β), the budget every strategy is given.
   Index budget() const noexcept { return budget_; }
   /// Outputs every run writes: K for the index strategies, P ≤ K for `pool`, and an
   /// upper bound (N) for `adaptive_ratio`.

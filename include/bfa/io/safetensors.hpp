@@ -4,9 +4,8 @@
 ///
 /// A safetensors file is an 8-byte little-endian header length N, N bytes of UTF-8 JSON
 /// describing every tensor (dtype, shape, byte range in the data section), then the raw
-/// little-endian data. The reader trusts none of it: every rule of docs/file-formats.md is
-/// checked in
-/// `load` / `from_memory`, so a `SafetensorsFile` that exists is one whose every tensor
+/// little-endian data. The reader trusts none of it: every rule of docs/file-formats.md is checked
+/// in `load` / `from_memory`, so a `SafetensorsFile` that exists is one whose every tensor
 /// lies inside its bytes, and no later accessor can read out of bounds. The rules and the
 /// choices made where the format is silent are listed in docs/file-formats.md.
 ///

@@ -1,7 +1,6 @@
 #pragma once
 /// @file io/weights.hpp
-/// Intra-IP and Inter-IP heads ↔ safetensors, with PyTorch `state_dict` names
-/// (docs/file-formats.md):
+/// Intra-IP and Inter-IP heads ↔ safetensors, PyTorch `state_dict` names (docs/file-formats.md):
 /// `intra.{k}.weight` [out, in], `intra.{k}.bias` [out], `inter.{k}.weight`,
 /// `inter.{k}.bias`, where k are the torch.nn.Sequential indices of the Linear layers
 /// (Sequential(Linear, GELU, Linear) gives k = 0 and 2). `__metadata__["activation"]`
