@@ -135,7 +135,8 @@ void add_selection_options(CLI::App& cmd, SelectionArgs& a) {
                  "adaptive_ratio (a variable K) run from scores in both select and prune; "
                  "pool (pooled rows) and dart read the token rows, so bfa prune runs them; "
                  "topk_external ranks your own per-token scores, given as external.{v} "
-                 "[H_v, W_v] tensors in the scores file, so bfa select runs it")
+                 "[H_v, W_v] tensors in the scores file, so bfa select runs it; bfa viz "
+                 "draws bfapp only")
       ->check(CLI::IsMember(strategy_names()))
       ->capture_default_str();
   cmd.add_option("--seed", a.seed, "seed of the random strategy")->capture_default_str();
