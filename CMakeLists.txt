@@ -44,7 +44,6 @@ add_library(bfa
   src/synthetic.cpp
   src/train.cpp
   src/annotate.cpp
-  src/viz.cpp
   src/io/file.cpp
   src/io/safetensors.cpp
   src/io/tokens.cpp
@@ -63,7 +62,7 @@ target_include_directories(bfa PUBLIC
   $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
 target_link_libraries(bfa
   PUBLIC Eigen3::Eigen Threads::Threads
-  PRIVATE nlohmann_json::nlohmann_json PNG::PNG)
+  PRIVATE nlohmann_json::nlohmann_json)
 set_target_properties(bfa PROPERTIES
   VERSION ${PROJECT_VERSION}
   SOVERSION ${PROJECT_VERSION_MAJOR}
@@ -73,6 +72,21 @@ if(BFA_USE_BLAS)
   target_compile_definitions(bfa PUBLIC BFA_WITH_BLAS=1)
   target_link_libraries(bfa PUBLIC BLAS::BLAS)
 endif()
+
+# The pictures (include/bfa/viz.hpp): a library of their own, so that only its users need
+# Cairo and libpng; bfa::bfa and its headers do not.
+add_library(bfa_viz
+  src/viz/image.cpp
+  src/viz/canvas.cpp
+  src/viz/selection_figures.cpp
+  src/viz/timeline.cpp)
+add_library(bfa::viz ALIAS bfa_viz)
+target_link_libraries(bfa_viz PUBLIC bfa PRIVATE PNG::PNG PkgConfig::BFA_CAIRO)
+set_target_properties(bfa_viz PROPERTIES
+  VERSION ${PROJECT_VERSION}
+  SOVERSION ${PROJECT_VERSION_MAJOR}
+  POSITION_INDEPENDENT_CODE ON
+  EXPORT_NAME viz)
 
 # Flags for bfa's own executables (tests, CLI, benchmarks): warnings, and optionally
 # native code generation. Never applied to the library users link.

@@ -17,8 +17,14 @@ if(NOT TARGET nlohmann_json::nlohmann_json)
   find_package(nlohmann_json 3.9 REQUIRED)
 endif()
 
+# The pictures' libraries (bfa::viz only): libpng, and Cairo (Debian: libcairo2-dev),
+# which has no CMake package of its own, through pkg-config.
 if(NOT TARGET PNG::PNG)
   find_package(PNG REQUIRED)
+endif()
+if(NOT TARGET PkgConfig::BFA_CAIRO)
+  find_package(PkgConfig REQUIRED)
+  pkg_check_modules(BFA_CAIRO REQUIRED IMPORTED_TARGET GLOBAL cairo>=1.14)
 endif()
 
 # BFA_USE_BLAS: whether the head GEMMs go to OpenBLAS (BFA_WITH_BLAS AUTO, ON or OFF).

@@ -3,7 +3,8 @@
 # Idempotent: does nothing when everything is there. Needs root (or sudo).
 set -euo pipefail
 
-packages=(cmake g++ make libeigen3-dev nlohmann-json3-dev libcli11-dev libpng-dev
+packages=(cmake g++ make pkg-config libeigen3-dev nlohmann-json3-dev libcli11-dev libpng-dev
+          libcairo2-dev fonts-dejavu-core
           libgtest-dev libbenchmark-dev libopenblas-dev
           python3-dev pybind11-dev libdlpack-dev python3-numpy python3-pytest python3-torch
           libtorch-dev "$@")

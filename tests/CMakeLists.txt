@@ -49,6 +49,7 @@ endif()
 # --- test executables (one line per area) ---
 bfa_add_test(bfa_io_tests safetensors_test.cpp file_test.cpp)
 bfa_add_test(bfa_viz_tests viz_test.cpp)
+target_link_libraries(bfa_viz_tests PRIVATE bfa::viz PNG::PNG)
 bfa_add_test(bfa_core_tests
   tensor_test.cpp mlp_test.cpp heads_test.cpp spatial_weighting_test.cpp selection_test.cpp
   pruner_test.cpp limits_test.cpp dispatch_test.cpp)
@@ -87,7 +88,7 @@ if(TARGET bfa_cli)
   target_compile_definitions(bfa_cli_tests PRIVATE BFA_CLI_PATH="$<TARGET_FILE:bfa_cli>")
   add_dependencies(bfa_cli_tests bfa_cli)
   bfa_add_test(bfa_cli_pipeline_tests cli_pipeline_test.cpp)
-  target_link_libraries(bfa_cli_pipeline_tests PRIVATE nlohmann_json::nlohmann_json)
+  target_link_libraries(bfa_cli_pipeline_tests PRIVATE bfa::viz nlohmann_json::nlohmann_json)
   target_compile_definitions(bfa_cli_pipeline_tests PRIVATE BFA_CLI_PATH="$<TARGET_FILE:bfa_cli>")
   add_dependencies(bfa_cli_pipeline_tests bfa_cli)
 endif()

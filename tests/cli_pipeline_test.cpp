@@ -35,6 +35,11 @@ struct Rng {
   }
 };
 
+std::string read_text(const std::string& path) {
+  std::ifstream f(path, std::ios::binary);
+  return std::string((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
+}
+
 void write_text(const std::string& path, const std::string& text) {
   std::ofstream f(path);
   f << text;
@@ -561,8 +566,27 @@ TEST_F(CliViz, OverlayAndSelectDrawTheKeptTokens) {
   o.title = "kept tokens";
   std::vector<viz::Image> images(3);
   images[1] = image;
+  // Placed as annotate's default resize (pad, 14-px patches) put it: 50 x 30 into the
+  // 70 x 42 input of the 3 x 5 grid keeps its aspect, so it fills the grid.
+  o.placements.resize(3);
+  o.placements[1] = viz::placement_for(ResizeMode::with_pad, 50, 30, layout.grid(1), {14, 14});
   expect_same_picture(out, viz::render_kept_overlay(layout, s.kept, images, o));
   EXPECT_EQ(j.at("K"), s.kept.size());
+  EXPECT_EQ(j.at("format"), "png");
+
+  // --resize plain and another patch size; SVG by extension or by --format.
+  j = run_json("viz overlay --weights " + heads_path + " --tokens " + tokens_path + " --image 1=" +
+               cam + " --resize plain --patch 16x8 --output " + out);
+  o.placements[1] = viz::ImagePlacement{};
+  expect_same_picture(out, viz::render_kept_overlay(layout, s.kept, images, o));
+  j = run_json("viz overlay --weights " + heads_path + " --tokens " + tokens_path + " --image 1=" +
+               cam + " --resize pad --patch 10x30 --output " + tmp("pipe_viz_overlay.svg"));
+  EXPECT_EQ(j.at("format"), "svg");
+  EXPECT_EQ(read_text(tmp("pipe_viz_overlay.svg")).rfind("<?xml", 0), 0u);
+  j = run_json("viz overlay --weights " + heads_path + " --tokens " + tokens_path +
+               " --format pdf --output " + tmp("pipe_viz_overlay.figure"));
+  EXPECT_EQ(j.at("format"), "pdf");
+  EXPECT_EQ(read_text(tmp("pipe_viz_overlay.figure")).rfind("%PDF-", 0), 0u);
 
   // From a scores file: the heatmap of S_intra above the overlay.
   const std::string scores = tmp("pipe_viz_scores.safetensors");
@@ -575,10 +599,13 @@ TEST_F(CliViz, OverlayAndSelectDrawTheKeptTokens) {
   h.title = "S_intra";
   viz::OverlayOptions o2;
   o2.cell = 10;
-  const viz::Image want = viz::stack_vertical({viz::render_heatmap(layout, t.intra, {}, h),
-                                               viz::render_kept_overlay(layout, t.kept, {}, o2)},
-                                              16);
-  expect_same_picture(out, want);
+  std::vector<viz::Rect> top, bottom;
+  const viz::Figure both = viz::stack_figures(
+      {viz::heatmap_figure(layout, t.intra.data(), t.intra.size(), {}, h, &top),
+       viz::kept_overlay_figure(layout, t.kept.data(), t.kept.size(), {}, o2, &bottom)},
+      16);
+  expect_same_picture(out, both.rasterise());
+  for (std::size_t v = 0; v < 3; ++v) EXPECT_EQ(top[v].x, bottom[v].x) << "view " << v;
   EXPECT_EQ(j.at("K"), t.kept.size());
 }
 
@@ -617,21 +644,28 @@ TEST_F(CliViz, TimelinePlotsInterScoresOfAnEpisodeWithPhaseBands) {
     flat.insert(flat.end(), inter[std::size_t(i)].begin(), inter[std::size_t(i)].end());
   }
   viz::TimelineOptions t;  // by default the bands of arm 0, the first arm with any
-  t.title = "S_inter, episode 7";
-  t.phases = {{0, 3, "approaching"}, {4, 6, "starting-operation"}};
+  t.title = "Inter-view scores, episode 7";
+  t.phases = {{0, 3, "approaching", "arm 0"}, {4, 6, "starting-operation", "arm 0"}};
   expect_same_picture(out, viz::render_inter_timeline(flat, 3, t));
 
-  // Both arms: labels name the arm; the interval past the end stops at the last frame.
+  // Both arms: a lane of bands each, named after the arm; the interval past the end stops
+  // at the last frame.
   j = run_json("viz timeline --weights " + heads_path + " --features " + fp +
                " --episode 7 --phases " + pp + " --arm 0,1 --plot-size 320x120 --title T" +
                " --output " + out);
   t.title = "T";
   t.plot_width = 320;
   t.plot_height = 120;
-  t.phases = {{0, 3, "arm 0: approaching"},
-              {4, 6, "arm 0: starting-operation"},
-              {5, 11, "arm 1: moving-with-object"}};
+  t.phases = {{0, 3, "approaching", "arm 0"},
+              {4, 6, "starting-operation", "arm 0"},
+              {5, 11, "moving-with-object", "arm 1"}};
   expect_same_picture(out, viz::render_inter_timeline(flat, 3, t));
+  const viz::Figure fig = viz::inter_timeline_figure(flat.data(), 12, 3, t);
+  for (const char* text : {"arm 0", "arm 1", "approaching", "moving-with-object"}) {
+    bool found = false;
+    for (const viz::TextBox& b : fig.text_boxes()) found |= b.text == text;
+    EXPECT_TRUE(found) << text;
+  }
 }
 
 // ---------------------------------------------------------------------------------------

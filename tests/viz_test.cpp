@@ -12,6 +12,7 @@
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
+#include <iterator>
 #include <limits>
 #include <map>
 #include <random>
@@ -399,60 +400,6 @@ TEST(Colormap, CategoryColoursAreDistinctAndCycle) {
   EXPECT_EQ(category_colour(-1), category_colour(kCategoryColours - 1));
 }
 
-// ---------------------------------------------------------------------------------------
-// Text
-
-TEST(Text, MetricsFollowTheGlyphGrid) {
-  EXPECT_EQ(text_width("", 1), 0);
-  EXPECT_EQ(text_width("a", 1), 5);
-  EXPECT_EQ(text_width("view 0", 2), (6 * 6 - 1) * 2);
-  EXPECT_EQ(text_width("ab\nabcd", 1), 4 * 6 - 1);
-  EXPECT_EQ(text_height("x", 3), 27);
-  EXPECT_EQ(text_height("x\ny", 1), 9 + 11);
-  EXPECT_EQ(text_width("\xC5\x9C", 1), 5);  // one UTF-8 character, one box
-}
-
-TEST(Text, DrawsInsideItsBoxOnly) {
-  Image im(200, 60);
-  const std::string label = "Kept: 42% (view_1) [0.5]";
-  draw_text(im, 10, 20, label, kBlack, 1);
-  const Rect box{10, 20, text_width(label, 1), text_height(label, 1)};
-  EXPECT_GT(count_colour(im, box, kBlack), 60);
-  EXPECT_EQ(count_colour(im, Rect{0, 0, 200, 60}, kBlack), count_colour(im, box, kBlack));
-  // Scale 3 paints 9 pixels per font pixel.
-  Image big(200, 60);
-  draw_text(big, 0, 0, "8", kBlack, 3);
-  Image small(200, 60);
-  draw_text(small, 0, 0, "8", kBlack, 1);
-  EXPECT_EQ(count_colour(big, Rect{0, 0, 200, 60}, kBlack),
-            9 * count_colour(small, Rect{0, 0, 200, 60}, kBlack));
-  EXPECT_THROW(draw_text(im, 0, 0, "x", kBlack, 0), bfa::InvalidArgument);
-}
-
-TEST(Text, EveryPrintableGlyphIsDistinctAndVisible) {
-  std::map<std::vector<std::uint8_t>, char> seen;
-  for (char c = 33; c < 127; ++c) {
-    Image im(5, 9);
-    draw_text(im, 0, 0, std::string(1, c), kBlack, 1);
-    EXPECT_GT(count_colour(im, Rect{0, 0, 5, 9}, kBlack), 0) << "glyph '" << c << "' is empty";
-    const auto [it, inserted] = seen.emplace(im.rgb, c);
-    EXPECT_TRUE(inserted) << "'" << c << "' looks like '" << it->second << "'";
-  }
-  Image space(5, 9);
-  draw_text(space, 0, 0, " ", kBlack, 1);
-  EXPECT_EQ(count_colour(space, Rect{0, 0, 5, 9}, kBlack), 0);
-}
-
-TEST(Text, ClipsAtTheImageEdge) {
-  Image im(8, 8);
-  draw_text(im, -3, -4, "WWWW", kBlack, 2);
-  draw_text(im, 6, 6, "WWWW", kBlack, 2);
-  EXPECT_GT(count_colour(im, Rect{0, 0, 8, 8}, kBlack), 0);
-}
-
-// ---------------------------------------------------------------------------------------
-// Heatmap
-
 /// Three views with different grids, as a pi0-like layout with a smaller wrist grid.
 ViewLayout mixed_layout() {
   return ViewLayout({{6, 8}, {6, 8}, {4, 5}});
@@ -464,6 +411,97 @@ std::vector<float> ramp(Index n) {
   return v;
 }
 
+// ---------------------------------------------------------------------------------------
+// Text and layout helpers
+
+/// Every label's box lies inside the figure and no two boxes meet.
+void expect_boxes_inside_and_apart(const Figure& f, const std::string& what) {
+  const std::vector<TextBox>& boxes = f.text_boxes();
+  for (const TextBox& b : boxes) {
+    EXPECT_GE(b.x, 0.0) << what << ": '" << b.text << "' starts left of the picture";
+    EXPECT_GE(b.y, 0.0) << what << ": '" << b.text << "' starts above the picture";
+    EXPECT_LE(b.x + b.width, f.width()) << what << ": '" << b.text << "' is cut at the right";
+    EXPECT_LE(b.y + b.height, f.height()) << what << ": '" << b.text << "' is cut at the bottom";
+    EXPECT_GT(b.width, 0.0) << what << ": '" << b.text << "'";
+  }
+  for (std::size_t i = 0; i < boxes.size(); ++i)
+    for (std::size_t j = i + 1; j < boxes.size(); ++j) {
+      const TextBox& a = boxes[i];
+      const TextBox& b = boxes[j];
+      const bool apart = a.x + a.width <= b.x || b.x + b.width <= a.x ||
+                         a.y + a.height <= b.y || b.y + b.height <= a.y;
+      EXPECT_TRUE(apart) << what << ": '" << a.text << "' (" << a.x << ", " << a.y << ", "
+                         << a.width << " x " << a.height << ") overlaps '" << b.text << "' ("
+                         << b.x << ", " << b.y << ", " << b.width << " x " << b.height << ")";
+    }
+}
+
+const TextBox* find_box(const Figure& f, const std::string& text) {
+  for (const TextBox& b : f.text_boxes())
+    if (b.text == text) return &b;
+  return nullptr;
+}
+
+Rect outer(const TextBox& b) {
+  const int x = static_cast<int>(std::floor(b.x)), y = static_cast<int>(std::floor(b.y));
+  return Rect{x, y, static_cast<int>(std::ceil(b.x + b.width)) - x,
+              static_cast<int>(std::ceil(b.y + b.height)) - y};
+}
+
+TEST(Text, MetricsComeFromTheFont) {
+  FigureStyle st;
+  EXPECT_EQ(text_width("", st), 0.0);
+  EXPECT_GT(text_width("a", st), 0.0);
+  EXPECT_GT(text_width("view 10", st), text_width("view 1", st));
+  EXPECT_DOUBLE_EQ(text_width("ab\nabcd", st), text_width("abcd", st));  // the widest line
+  EXPECT_GT(line_height(st), st.font_size);  // ascent + descent exceed the em
+  EXPECT_LT(line_height(st), 2 * st.font_size);
+  FigureStyle big = st;
+  big.font_size = 2 * st.font_size;  // unhinted metrics scale linearly
+  EXPECT_NEAR(text_width("moving-while-grasping", big), 2 * text_width("moving-while-grasping", st),
+              1e-6 * text_width("moving-while-grasping", big));
+  FigureStyle bad = st;
+  bad.font_size = 2;
+  EXPECT_THROW(text_width("x", bad), bfa::InvalidArgument);
+}
+
+TEST(Text, IsDrawnInsideItsBoxAndAntiAliased) {
+  const ViewLayout layout = ViewLayout::uniform(1, 2, 2);
+  HeatmapOptions opt;
+  opt.title = "Kept: 42% (view_1) [0.5] gjpqy";
+  const Figure f = heatmap_figure(layout, ramp(4).data(), 4, {}, opt);
+  const Image im = through_png(f.rasterise());
+  const TextBox* title = find_box(f, opt.title);
+  ASSERT_NE(title, nullptr);
+  const Rect box = outer(*title);
+  EXPECT_GT(count_dark(im, box), 40);
+  // Above the title there is nothing but the margin; below it nothing until the names.
+  EXPECT_EQ(count_dark(im, Rect{0, 0, im.width, box.y}), 0);
+  // Anti-aliased: edges are in-between greys, not only background and foreground.
+  int greys = 0;
+  for (int y = box.y; y < box.y + box.height; ++y)
+    for (int x = box.x; x < box.x + box.width; ++x) {
+      const Rgb p = im.pixel(x, y);
+      greys += p.r > 60 && p.r < 200 && p.r == p.g && p.g == p.b;
+    }
+  EXPECT_GT(greys, 20);
+}
+
+TEST(Text, AMissingFontFallsBackToAnInstalledOne) {
+  const ViewLayout layout = ViewLayout::uniform(1, 2, 2);
+  HeatmapOptions opt;
+  opt.title = "fallback";
+  opt.style.font_family = "No Such Font Family 7f3a";
+  const Figure f = heatmap_figure(layout, ramp(4).data(), 4, {}, opt);
+  const TextBox* title = find_box(f, opt.title);
+  ASSERT_NE(title, nullptr);
+  EXPECT_GT(title->width, 0.0);
+  EXPECT_GT(count_dark(through_png(f.rasterise()), outer(*title)), 10);
+}
+
+// ---------------------------------------------------------------------------------------
+// Heatmap
+
 TEST(Heatmap, ViewsSitSideBySideAtTheirGridSize) {
   const ViewLayout layout = mixed_layout();
   HeatmapOptions opt;
@@ -473,9 +511,8 @@ TEST(Heatmap, ViewsSitSideBySideAtTheirGridSize) {
   const Image im = through_png(render_heatmap(layout, ramp(layout.num_tokens()), {}, opt, &rects));
   ASSERT_EQ(rects.size(), 3u);
   const FigureStyle& st = opt.style;
-  const int line = kGlyphHeight * st.text_scale;
-  const int panel_y =
-      st.margin + text_height("S_intra", st.text_scale) + 2 * st.gap + line + st.gap;
+  const int line = static_cast<int>(std::ceil(line_height(st)));
+  const int panel_y = st.margin + line + st.gap + line + st.gap / 2;
   int x = st.margin;
   for (Index v = 0; v < 3; ++v) {
     const Rect& r = rects[static_cast<std::size_t>(v)];
@@ -483,10 +520,16 @@ TEST(Heatmap, ViewsSitSideBySideAtTheirGridSize) {
     EXPECT_EQ(r.height, layout.grid(v).rows * opt.cell);
     EXPECT_EQ(r.y, panel_y);
     EXPECT_EQ(r.x, x);
-    x += std::max(r.width, text_width("view 0", st.text_scale) + st.gap) + st.gap;
+    // A column is as wide as its patches or its widest label ("kept N/N") plus a gap.
+    const std::string count = "kept " + std::to_string(layout.view_size(v)) + "/" +
+                              std::to_string(layout.view_size(v));
+    x += std::max(r.width, static_cast<int>(std::ceil(text_width(count, st))) + st.gap) + st.gap;
   }
-  // The tallest view sets the height (its 72 px beat the legend's minimum of 70).
-  EXPECT_EQ(im.height, panel_y + 6 * opt.cell + st.margin);
+  // The tallest view sets the bar's height (its 72 px beat the legend's minimum); the
+  // bar's bottom label, centred on its last row, reaches half a line below it, and the
+  // margin stays blank under that.
+  ASSERT_GT(6 * opt.cell, 3 * line + 2 * st.gap);
+  EXPECT_EQ(im.height, panel_y + 6 * opt.cell - 1 + (line + 1) / 2 + st.margin);
   EXPECT_GT(im.width, rects[2].x + rects[2].width + 2 * st.gap);  // room for the legend
 }
 
@@ -541,7 +584,7 @@ TEST(Heatmap, LegendBarRunsFromTheLastColourDownToTheFirst) {
   int bar_columns = 0;
   for (int x = rects[1].x + rects[1].width; x < im.width; ++x)
     bar_columns += im.pixel(x, top) == kViridisLast && im.pixel(x, bottom) == kViridisFirst;
-  EXPECT_EQ(bar_columns, 8 * opt.style.text_scale);
+  EXPECT_EQ(bar_columns, static_cast<int>(std::lround(0.6 * opt.style.font_size)));
   // Its labels ("1.00" at the top, "0.00" at the bottom) are dark text right of the bar.
   const Rect labels{rects[1].x + rects[1].width + 2 * opt.style.gap, top - 10, im.width,
                     rects[0].height + 20};
@@ -555,16 +598,21 @@ TEST(Heatmap, TitlesAndNamesAreDrawn) {
   opt.title = "refined scores";
   opt.view_names = {"left wrist", "head", "right wrist"};
   std::vector<Rect> rects;
-  const Image im = through_png(render_heatmap(layout, ramp(72), {}, opt, &rects));
-  const int s = opt.style.text_scale;
-  EXPECT_GT(count_dark(im, Rect{opt.style.margin, opt.style.margin, text_width(opt.title, s),
-                                text_height(opt.title, s)}),
-            100);
+  const Figure f = heatmap_figure(layout, ramp(72).data(), 72, {}, opt, &rects);
+  const Image im = through_png(f.rasterise());
+  const TextBox* title = find_box(f, opt.title);
+  ASSERT_NE(title, nullptr);
+  EXPECT_EQ(title->x, opt.style.margin);
+  EXPECT_EQ(title->y, opt.style.margin);
+  EXPECT_GT(count_dark(im, outer(*title)), 60);
   for (std::size_t v = 0; v < 3; ++v) {
-    const Rect name{rects[v].x, rects[v].y - opt.style.gap - kGlyphHeight * s,
-                    text_width(opt.view_names[v], s), kGlyphHeight * s};
-    EXPECT_GT(count_dark(im, name), 40) << opt.view_names[v];
+    const TextBox* name = find_box(f, opt.view_names[v]);
+    ASSERT_NE(name, nullptr) << opt.view_names[v];
+    EXPECT_EQ(name->x, rects[v].x);  // over its view, left-aligned
+    EXPECT_LE(name->y + name->height, rects[v].y);
+    EXPECT_GT(count_dark(im, outer(*name)), 25) << opt.view_names[v];
   }
+  expect_boxes_inside_and_apart(f, "heatmap");
   // Nothing dark inside the patches (viridis's darkest is not below the threshold).
   EXPECT_EQ(count_dark(im, rects[1]), 0);
 }
@@ -618,9 +666,9 @@ TEST(Overlay, KeptPatchesAreBrighterOnTheGreyCanvas) {
   }
   // Caption and per-view counts fit under these views, so the views set the width.
   EXPECT_EQ(im.width, rects[2].x + rects[2].width + opt.style.margin);
-  const int line = kGlyphHeight * opt.style.text_scale;
-  EXPECT_EQ(im.height, rects[0].y + rects[0].height + opt.style.gap + line + opt.style.gap + line +
-                           opt.style.margin);
+  const int line = static_cast<int>(std::ceil(line_height(opt.style)));
+  EXPECT_EQ(im.height, rects[0].y + rects[0].height + opt.style.gap / 2 + line +
+                           opt.style.gap / 2 + line + opt.style.margin);
 
   std::vector<char> is_kept(static_cast<std::size_t>(layout.num_tokens()), 0);
   for (const Index g : kept) is_kept[static_cast<std::size_t>(g)] = 1;
@@ -628,10 +676,12 @@ TEST(Overlay, KeptPatchesAreBrighterOnTheGreyCanvas) {
     const bfa::TokenPosition p = layout.locate(g);
     const Rgb c =
         centre_of_cell(im, rects[static_cast<std::size_t>(p.view)], p.row, p.col, opt.cell);
-    if (is_kept[static_cast<std::size_t>(g)])
+    if (is_kept[static_cast<std::size_t>(g)]) {
       EXPECT_EQ(c, opt.canvas) << "kept token " << g;
-    else
-      EXPECT_EQ(c, (Rgb{60, 60, 60})) << "pruned token " << g;  // 30% of 200
+    } else {
+      EXPECT_NEAR(c.r, 60, 1) << "pruned token " << g;  // 30% of 200
+      EXPECT_TRUE(c.r == c.g && c.g == c.b) << "pruned token " << g;
+    }
   }
 }
 
@@ -691,22 +741,31 @@ TEST(Overlay, KeptPatchesAreBrighterOverACameraImage) {
   }
   // The second view's flat image shows through unchanged where kept, at 30% where pruned.
   EXPECT_EQ(centre_of_cell(im, rects[1], 0, 0, opt.cell), (Rgb{90, 200, 240}));
-  EXPECT_EQ(centre_of_cell(im, rects[1], 0, 1, opt.cell), (Rgb{27, 60, 72}));
+  const Rgb dimmed = centre_of_cell(im, rects[1], 0, 1, opt.cell);
+  EXPECT_NEAR(dimmed.r, 27, 1);
+  EXPECT_NEAR(dimmed.g, 60, 1);
+  EXPECT_NEAR(dimmed.b, 72, 1);
 }
 
 TEST(Overlay, CaptionsAreDrawn) {
   const ViewLayout layout = ViewLayout::uniform(3, 6, 8);
   OverlayOptions opt;
   std::vector<Rect> rects;
-  const Image im = through_png(render_kept_overlay(layout, {1, 2, 3}, {}, opt, &rects));
-  const int s = opt.style.text_scale;
-  const int counts_y = rects[0].y + rects[0].height + opt.style.gap;
-  EXPECT_GT(
-      count_dark(im, Rect{rects[0].x, counts_y, text_width("kept 3/48", s), kGlyphHeight * s}), 60);
-  EXPECT_GT(
-      count_dark(im, Rect{rects[1].x, counts_y, text_width("kept 0/48", s), kGlyphHeight * s}), 60);
-  const int caption_y = counts_y + kGlyphHeight * s + opt.style.gap;
-  EXPECT_GT(count_dark(im, Rect{opt.style.margin, caption_y, im.width, kGlyphHeight * s}), 200);
+  const std::vector<Index> kept = {1, 2, 3};
+  const Figure f = kept_overlay_figure(layout, kept.data(), kept.size(), {}, opt, &rects);
+  const Image im = through_png(f.rasterise());
+  for (const char* text : {"kept 3/48", "kept 0/48"}) {
+    const TextBox* b = find_box(f, text);
+    ASSERT_NE(b, nullptr) << text;
+    EXPECT_GE(b->y, rects[0].y + rects[0].height);  // under the views
+    EXPECT_GT(count_dark(im, outer(*b)), 30) << text;
+  }
+  EXPECT_EQ(find_box(f, "kept 3/48")->x, rects[0].x);
+  EXPECT_EQ(find_box(f, "kept 0/48")->x, rects[1].x);
+  const TextBox* caption = find_box(f, "K = 3 of 144 tokens kept (2.1%)");
+  ASSERT_NE(caption, nullptr);
+  EXPECT_GT(count_dark(im, outer(*caption)), 100);
+  expect_boxes_inside_and_apart(f, "overlay");
 }
 
 TEST(Overlay, ChecksKeptIndices) {
@@ -759,10 +818,12 @@ TEST(Timeline, OneLinePerCameraAtItsScore) {
     EXPECT_EQ(im.pixel(x, score_y(plot, f < 25 ? 0.5 : 0.65)), category_colour(1)) << "frame " << f;
     EXPECT_EQ(im.pixel(x, score_y(plot, 0.8)), category_colour(2)) << "frame " << f;
   }
-  // Each camera's colour covers about a line's worth of the plot, and no fourth line is there.
+  // Each camera's exact colour covers about a line's worth of the plot (anti-aliased, a
+  // 2-px line centred on a pixel row covers that row and half of each neighbour), and no
+  // fourth line is there.
   for (int v = 0; v < 3; ++v) {
     const int n = count_colour(im, plot, category_colour(v));
-    EXPECT_GT(n, opt.plot_width * opt.line_width) << "camera " << v;
+    EXPECT_GE(n, opt.plot_width * (opt.line_width - 1)) << "camera " << v;
     EXPECT_LT(n, opt.plot_width * (opt.line_width + 2) + opt.plot_height * 4) << "camera " << v;
   }
   for (int v = 3; v < kCategoryColours; ++v)
@@ -777,7 +838,7 @@ TEST(Timeline, LegendHasOneEntryPerCamera) {
   const Image im = through_png(render_inter_timeline(s, 3, opt, &plot));
   const Rect legend{plot.x + plot.width + 2, 0, im.width, im.height};
   for (int v = 0; v < 3; ++v)
-    EXPECT_GE(count_colour(im, legend, category_colour(v)), 12 * opt.style.text_scale)
+    EXPECT_GE(count_colour(im, legend, category_colour(v)), static_cast<int>(opt.style.font_size))
         << "camera " << v;
   EXPECT_EQ(count_colour(im, legend, category_colour(3)), 0);
   EXPECT_GT(count_dark(im, legend), 3 * 60);  // the three names
@@ -845,7 +906,7 @@ TEST(Timeline, HandlesOneFrameAndChecksShapes) {
 // ---------------------------------------------------------------------------------------
 // Compose
 
-TEST(Compose, StacksCentredWithGaps) {
+TEST(Compose, StacksLeftAlignedWithGaps) {
   const Image a(10, 4, Rgb{255, 0, 0});
   const Image b(6, 3, Rgb{0, 0, 255});
   const Image out = through_png(stack_vertical({a, Image(), b}, 2, kBlack));
@@ -853,12 +914,240 @@ TEST(Compose, StacksCentredWithGaps) {
   ASSERT_EQ(out.height, 4 + 2 + 3);
   EXPECT_EQ(out.pixel(0, 0), (Rgb{255, 0, 0}));
   EXPECT_EQ(out.pixel(5, 4), kBlack);            // the gap
-  EXPECT_EQ(out.pixel(1, 7), kBlack);            // beside the narrower picture
-  EXPECT_EQ(out.pixel(2, 6), (Rgb{0, 0, 255}));  // centred: columns 2..7
-  EXPECT_EQ(out.pixel(7, 8), (Rgb{0, 0, 255}));
-  EXPECT_EQ(out.pixel(8, 8), kBlack);
+  EXPECT_EQ(out.pixel(0, 6), (Rgb{0, 0, 255}));  // left-aligned: columns 0..5
+  EXPECT_EQ(out.pixel(5, 8), (Rgb{0, 0, 255}));
+  EXPECT_EQ(out.pixel(6, 8), kBlack);  // beside the narrower picture
   EXPECT_TRUE(stack_vertical({}).empty());
   EXPECT_THROW(stack_vertical({a}, -1), bfa::InvalidArgument);
+}
+
+// A heatmap stacked over the overlay of the same layout (bfa viz select): every view's
+// patches sit exactly above the same view's patches, with names of any length.
+TEST(Compose, HeatmapAndOverlayColumnsLineUp) {
+  const ViewLayout layout({{4, 4}, {6, 8}, {2, 3}});
+  const Index n = layout.num_tokens();
+  for (const std::vector<std::string>& names :
+       {std::vector<std::string>{}, std::vector<std::string>{"a", "a much longer camera name", "w"}}) {
+    HeatmapOptions h;
+    h.cell = 10;
+    h.title = "S_intra";
+    h.view_names = names;
+    OverlayOptions o;
+    o.cell = 10;
+    o.view_names = names;
+    std::vector<Rect> top, bottom;
+    const std::vector<Index> kept = {0, 5, 17, n - 1};
+    const Figure a = heatmap_figure(layout, ramp(n).data(), static_cast<std::size_t>(n), {}, h, &top);
+    const Figure b = kept_overlay_figure(layout, kept.data(), kept.size(), {}, o, &bottom);
+    ASSERT_EQ(top.size(), bottom.size());
+    for (std::size_t v = 0; v < top.size(); ++v) {
+      EXPECT_EQ(top[v].x, bottom[v].x) << "view " << v;
+      EXPECT_EQ(top[v].width, bottom[v].width) << "view " << v;
+    }
+    const int gap = 16;
+    const Figure both = stack_figures({a, b}, gap);
+    EXPECT_EQ(both.width(), std::max(a.width(), b.width()));
+    EXPECT_EQ(both.height(), a.height() + gap + b.height());
+    EXPECT_EQ(both.text_boxes().size(), a.text_boxes().size() + b.text_boxes().size());
+    expect_boxes_inside_and_apart(both, "select");
+    // The stacked pixels are the two figures' pixels, the lower one moved down.
+    const Image im = through_png(both.rasterise());
+    const Image lower = b.rasterise();
+    for (std::size_t v = 0; v < bottom.size(); ++v) {
+      const Rect& r = bottom[v];
+      for (int y = r.y; y < r.y + r.height; y += 3)
+        for (int x = r.x; x < r.x + r.width; x += 3)
+          ASSERT_EQ(im.pixel(x, y + a.height() + gap), lower.pixel(x, y)) << x << ", " << y;
+    }
+  }
+}
+
+// ---------------------------------------------------------------------------------------
+// A camera image registered with the encoder's resize
+
+// A 160 x 120 camera image resized with padding into an 8 x 8 grid of 14-px patches
+// (112 x 112): ratio 160/112, content 112 x 84, 14 rows of padding on top and bottom,
+// i.e. exactly one patch row each. A red box at camera x [40, 60), y [20, 60) maps to
+// encoder x [28, 42), y [28, 56): patch column 2, rows 2 and 3, which annotate labels.
+TEST(Registration, APaddedImageLandsOnThePatchesItsBoxesLabel) {
+  const bfa::Grid grid{8, 8};
+  const bfa::PatchSize patch{14, 14};
+  Image camera(160, 120, Rgb{40, 90, 200});
+  fill_rect(camera, Rect{40, 20, 20, 40}, Rgb{230, 20, 20});
+  const bfa::VectorX<float> labels = bfa::patch_labels_from_boxes(
+      {bfa::Box{40, 20, 60, 60}}, grid, patch, bfa::ImageResize::with_pad(160, 120, 112, 112));
+  const ImagePlacement pad = placement_for(bfa::ResizeMode::with_pad, 160, 120, grid, patch);
+  EXPECT_DOUBLE_EQ(pad.x0, 0.0);
+  EXPECT_DOUBLE_EQ(pad.x1, 8.0);
+  EXPECT_DOUBLE_EQ(pad.y0, 1.0);
+  EXPECT_DOUBLE_EQ(pad.y1, 7.0);
+
+  const ViewLayout layout({grid});
+  OverlayOptions o;
+  o.cell = 16;
+  o.outline_width = 0;
+  o.pruned_brightness = 1.0;  // nothing dimmed: the image as it is
+  o.placements = {pad};
+  std::vector<Rect> rects;
+  std::vector<Index> all(64);
+  for (Index i = 0; i < 64; ++i) all[static_cast<std::size_t>(i)] = i;
+  const Image im = through_png(render_kept_overlay(layout, all, {camera}, o, &rects));
+  auto red = [](Rgb c) { return c.r > 180 && c.g < 80 && c.b < 80; };
+  int labelled = 0;
+  for (Index r = 0; r < 8; ++r)
+    for (Index c = 0; c < 8; ++c) {
+      const Rgb centre = centre_of_cell(im, rects[0], r, c, o.cell);
+      const bool is_label = labels[r * 8 + c] > 0.5f;
+      labelled += is_label;
+      EXPECT_EQ(red(centre), is_label) << "patch (" << r << ", " << c << ")";
+      if (r == 0 || r == 7) {
+        EXPECT_EQ(centre, kBlack) << "padding row " << r;
+      }
+    }
+  EXPECT_EQ(labelled, 2);
+  EXPECT_TRUE(red(centre_of_cell(im, rects[0], 2, 2, o.cell)));
+  EXPECT_TRUE(red(centre_of_cell(im, rects[0], 3, 2, o.cell)));
+
+  // Stretched (plain), the same box covers encoder rows [18.7, 56): patch row 1 as well.
+  const ImagePlacement plain = placement_for(bfa::ResizeMode::plain, 160, 120, grid, patch);
+  EXPECT_DOUBLE_EQ(plain.y0, 0.0);
+  EXPECT_DOUBLE_EQ(plain.y1, 8.0);
+  o.placements = {plain};
+  const Image stretched = through_png(render_kept_overlay(layout, all, {camera}, o, &rects));
+  EXPECT_TRUE(red(centre_of_cell(stretched, rects[0], 1, 2, o.cell)));
+  EXPECT_FALSE(red(centre_of_cell(im, rects[0], 1, 2, o.cell)));
+  EXPECT_FALSE(red(centre_of_cell(stretched, rects[0], 0, 0, o.cell)));
+  EXPECT_NE(centre_of_cell(stretched, rects[0], 0, 0, o.cell), kBlack);  // no padding
+
+  // The heatmap places the image the same way: padding rows stay dark under the colour.
+  HeatmapOptions h;
+  h.cell = 16;
+  h.placements = {pad};
+  h.heat_opacity = 0.5;
+  const std::vector<float> zeros(64, 1.0f);
+  const Image heat = through_png(render_heatmap(layout, zeros, {camera}, h, &rects));
+  const Rgb top = centre_of_cell(heat, rects[0], 0, 4, h.cell);
+  EXPECT_NEAR(top.r, 0.5 * kViridisLast.r, 1.5);  // black under half the colour
+  EXPECT_THROW(render_kept_overlay(layout, all, {camera}, [] {
+                 OverlayOptions bad;
+                 bad.placements = {ImagePlacement{}, ImagePlacement{}};
+                 return bad;
+               }()),
+               bfa::InvalidArgument);
+}
+
+// ---------------------------------------------------------------------------------------
+// Labels: none cut, none overlapping
+
+TEST(Layout, TimelineLabelsFitAtAnyArmCountAndNameLength) {
+  const Index frames = 131;
+  std::vector<float> s = levels(frames, {0.2f, 0.5f, 0.8f});
+  const std::vector<std::string> names = {"approach", "moving-while-grasping", "grasp", "lift",
+                                          "a-phase-name-longer-than-its-band", "retract"};
+  for (const int arms : {1, 2, 3}) {
+    for (const int plot_w : {64, 200, 640}) {
+      TimelineOptions opt;
+      opt.title = "Inter-view scores, episode 0";
+      opt.camera_names = {"left wrist camera", "head", "right wrist camera"};
+      opt.plot_width = plot_w;
+      opt.plot_height = plot_w == 64 ? 40 : 160;
+      for (int a = 0; a < arms; ++a) {
+        Index f = 3 * a;
+        for (std::size_t i = 0; i < names.size() && f < frames; ++i) {
+          const Index last = std::min<Index>(frames - 1, f + 4 + static_cast<Index>(i % 3) * 9);
+          opt.phases.push_back({f, last, names[(i + a) % names.size()], "arm " + std::to_string(a)});
+          f = last + 1 + a;
+        }
+      }
+      const Figure fig = inter_timeline_figure(s.data(), frames, 3, opt);
+      const std::string what =
+          std::to_string(arms) + " arm(s), plot width " + std::to_string(plot_w);
+      expect_boxes_inside_and_apart(fig, what);
+      // Every label whole; every arm named; the title once.
+      for (const Phase& p : opt.phases) EXPECT_NE(find_box(fig, p.label), nullptr) << p.label;
+      for (int a = 0; a < arms; ++a)
+        EXPECT_NE(find_box(fig, "arm " + std::to_string(a)), nullptr) << what;
+      int titles = 0;
+      for (const TextBox& b : fig.text_boxes()) titles += b.text == opt.title;
+      EXPECT_EQ(titles, 1) << what;
+      // The y-axis title is written upwards: taller than wide.
+      const TextBox* y = find_box(fig, "S_inter");
+      ASSERT_NE(y, nullptr);
+      EXPECT_GT(y->height, y->width);
+    }
+  }
+}
+
+TEST(Layout, ViewFiguresKeepLabelsApartWithLongNames) {
+  const ViewLayout layout({{2, 2}, {2, 2}, {3, 3}, {1, 1}});
+  const Index n = layout.num_tokens();
+  HeatmapOptions h;
+  h.cell = 4;
+  h.title = "a title wider than all the views together, twice over";
+  h.view_names = {"left wrist", "a very long camera name indeed", "x", "head"};
+  const Figure heat = heatmap_figure(layout, ramp(n).data(), static_cast<std::size_t>(n), {}, h);
+  expect_boxes_inside_and_apart(heat, "heatmap");
+  OverlayOptions o;
+  o.cell = 4;
+  o.title = h.title;
+  o.view_names = h.view_names;
+  const std::vector<Index> kept = {0, 4, 8, n - 1};
+  const Figure over = kept_overlay_figure(layout, kept.data(), kept.size(), {}, o);
+  expect_boxes_inside_and_apart(over, "overlay");
+  // Larger text, same promise.
+  h.style.font_size = 30;
+  expect_boxes_inside_and_apart(
+      heatmap_figure(layout, ramp(n).data(), static_cast<std::size_t>(n), {}, h), "heatmap 30px");
+}
+
+// ---------------------------------------------------------------------------------------
+// Files: PNG, SVG, PDF
+
+TEST(Files, FormatsByNameAndExtension) {
+  EXPECT_EQ(parse_file_format("svg"), FileFormat::svg);
+  EXPECT_EQ(file_format_of("out/fig.PDF"), FileFormat::pdf);
+  EXPECT_EQ(file_format_of("a.b/fig.png"), FileFormat::png);
+  EXPECT_STREQ(file_format_name(FileFormat::svg), "svg");
+  std::string msg = message_of<bfa::InvalidArgument>([] { file_format_of("fig.jpg"); });
+  EXPECT_NE(msg.find("fig.jpg"), std::string::npos) << msg;
+  EXPECT_THROW(file_format_of("dir.svg/fig"), bfa::InvalidArgument);
+  EXPECT_THROW(parse_file_format("gif"), bfa::InvalidArgument);
+  EXPECT_THROW(Figure().rasterise(), bfa::InvalidArgument);
+}
+
+TEST(Files, WritesPngSvgAndPdf) {
+  const ViewLayout layout = ViewLayout::uniform(2, 3, 4);
+  HeatmapOptions h;
+  h.title = "S_intra <&> \"quoted\"";  // characters XML must escape
+  h.view_names = {"left", "right"};
+  const std::vector<Image> images = {Image(30, 20, Rgb{10, 200, 30}), Image()};
+  const Figure f = heatmap_figure(layout, ramp(24).data(), 24, images, h);
+
+  const std::string png = temp_path("figure.png");
+  f.write(png);
+  EXPECT_TRUE(same_pixels(read_png(png), f.rasterise()));
+
+  const std::string svg = temp_path("figure.svg");
+  f.write(svg);
+  std::ifstream in(svg, std::ios::binary);
+  const std::string text((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  EXPECT_NE(text.find("<svg"), std::string::npos);
+  EXPECT_NE(text.find("width=\"" + std::to_string(f.width())), std::string::npos);
+  // A real XML parser reads it (Debian's python3, when there).
+  if (std::filesystem::exists("/usr/bin/python3")) {
+    const std::string cmd = "/usr/bin/python3 -c \"import sys, xml.etree.ElementTree as E; "
+                            "r = E.parse(sys.argv[1]).getroot(); "
+                            "sys.exit(0 if r.tag.endswith('svg') else 3)\" '" + svg + "'";
+    EXPECT_EQ(std::system(cmd.c_str()), 0) << cmd;
+  }
+
+  const std::vector<std::uint8_t> pdf = f.encode(FileFormat::pdf);
+  ASSERT_GT(pdf.size(), 100u);
+  EXPECT_EQ(std::string(pdf.begin(), pdf.begin() + 5), "%PDF-");
+  const std::string tail(pdf.end() - 8, pdf.end());
+  EXPECT_NE(tail.find("%%EOF"), std::string::npos);
+  f.write(temp_path("figure.out"), FileFormat::pdf);  // the format given, any name
+  EXPECT_THROW(f.write(temp_path("figure.gif")), bfa::InvalidArgument);
 }
 
 }  // namespace

@@ -19,9 +19,12 @@ namespace {
 
 // What every picture command shares.
 struct PictureArgs {
-  std::string output, title, view_names;
+  std::string output, title, view_names, format;
   std::vector<std::string> images;  // "v=path"
   int cell = 16;
+  // How the encoder resized the camera images (as for bfa annotate), so that an --image
+  // lands on the patches the way the encoder saw it.
+  std::string resize = "pad", patch = "14";
   bool title_given = false;
 };
 
@@ -40,7 +43,12 @@ struct Observation {
 };
 
 void add_picture_options(CLI::App& cmd, PictureArgs& p, bool images) {
-  cmd.add_option("--output", p.output, "PNG file to write")->required();
+  cmd.add_option("--output", p.output,
+                 "picture file to write: .png, .svg or .pdf (the format follows the extension "
+                 "unless --format is given)")
+      ->required();
+  cmd.add_option("--format", p.format, "png, svg or pdf (default: from --output's extension)")
+      ->check(CLI::IsMember({"png", "svg", "pdf"}));
   cmd.add_option("--title", p.title, "title above the picture (default: what it shows)");
   cmd.add_option("--view-names", p.view_names,
                  "one name per view, comma-separated (default: view 0, view 1, ...)");
@@ -50,7 +58,18 @@ void add_picture_options(CLI::App& cmd, PictureArgs& p, bool images) {
       ->capture_default_str();
   cmd.add_option("--image", p.images,
                  "camera image of a view under its patches, as V=FILE.png (repeat for more "
-                 "views); it is stretched to the view's grid");
+                 "views); it is placed on the view's grid as the encoder's resize put it "
+                 "(--resize, --patch)");
+  cmd.add_option("--resize", p.resize,
+                 "how the encoder resized the --image camera images, as for bfa annotate: pad "
+                 "(keep the aspect ratio, centre, pad: openpi's resize_with_pad) or plain "
+                 "(stretch)")
+      ->check(CLI::IsMember({"pad", "plain"}))
+      ->capture_default_str();
+  cmd.add_option("--patch", p.patch,
+                 "patch size in encoder pixels, PW or PWxPH, as for bfa annotate (places a "
+                 "padded --image)")
+      ->capture_default_str();
 }
 
 void add_observation_options(CLI::App& cmd, ObservationArgs& o) {
@@ -83,6 +102,31 @@ std::vector<std::string> view_names(const PictureArgs& p, Index views) {
   return names;
 }
 
+// Where each --image lies on its view's grid: the encoder's resize (--resize, --patch) of
+// an image of that size, the same map annotate's boxes went through.
+std::vector<viz::ImagePlacement> placements(const PictureArgs& p, const ViewLayout& layout,
+                                            const std::vector<viz::Image>& images) {
+  if (images.empty()) return {};
+  PatchSize patch;
+  if (!parse_pair(p.patch, patch.width, patch.height, true) || patch.width < 1 ||
+      patch.height < 1)
+    throw UsageError("--patch '" + p.patch +
+                     "' is not a patch size PW or PWxPH in encoder pixels (e.g. 14 or 14x14)");
+  const ResizeMode mode = p.resize == "plain" ? ResizeMode::plain : ResizeMode::with_pad;
+  std::vector<viz::ImagePlacement> out(images.size());
+  for (std::size_t v = 0; v < images.size(); ++v)
+    if (!images[v].empty()) {
+      try {
+        out[v] = viz::placement_for(mode, images[v].width, images[v].height,
+                                    layout.grid(Index(v)), patch);
+      } catch (const InvalidArgument& e) {
+        throw UsageError("--image of view " + std::to_string(v) + " with --resize " + p.resize +
+                         ": " + e.what());
+      }
+    }
+  return out;
+}
+
 std::vector<viz::Image> camera_images(const PictureArgs& p, Index views) {
   if (p.images.empty()) return {};
   std::vector<viz::Image> out(static_cast<std::size_t>(views));
@@ -111,6 +155,14 @@ std::vector<viz::Image> camera_images(const PictureArgs& p, Index views) {
 // Before any work: --output can be written and is none of the inputs (the --image files
 // included).
 void check_output(const PictureArgs& p, std::vector<std::string> inputs) {
+  if (p.format.empty()) {
+    try {
+      viz::file_format_of(p.output);
+    } catch (const InvalidArgument&) {
+      throw UsageError("--output '" + p.output +
+                       "' does not end in .png, .svg or .pdf: give --format png|svg|pdf");
+    }
+  }
   for (const std::string& item : p.images)
     if (const std::size_t eq = item.find('='); eq != std::string::npos)
       inputs.push_back(item.substr(eq + 1));
@@ -161,30 +213,39 @@ BasicSelection<float> score(const ObservationArgs& o, const Observation& obs) {
                             : pruner.select(token_map(obs.tokens));
 }
 
-viz::Image heatmap(const ViewLayout& layout, const BasicSelection<float>& s, bool refined,
-                   const SelectionArgs& sel, const PictureArgs& p,
-                   const std::vector<viz::Image>& images) {
+viz::Figure heatmap(const ViewLayout& layout, const BasicSelection<float>& s, bool refined,
+                    const SelectionArgs& sel, const PictureArgs& p,
+                    const std::vector<viz::Image>& images) {
   viz::HeatmapOptions h;
   h.cell = p.cell;
   h.title = p.title_given ? p.title : (refined ? "refined S" : "S_intra");
   h.view_names = view_names(p, layout.num_views());
   // Without normalisation the refined scores are raw SAW sums, not in [0, 1].
   h.range = refined && sel.norm == "none" ? viz::ValueRange::data : viz::ValueRange::unit;
-  return viz::render_heatmap(layout, refined ? s.refined : s.intra, images, h);
+  h.placements = placements(p, layout, images);
+  const std::vector<float>& values = refined ? s.refined : s.intra;
+  return viz::heatmap_figure(layout, values.data(), values.size(), images, h);
 }
 
-viz::Image overlay(const ViewLayout& layout, const BasicSelection<float>& s, const PictureArgs& p,
-                   const std::vector<viz::Image>& images, bool with_title) {
+viz::Figure overlay(const ViewLayout& layout, const BasicSelection<float>& s,
+                    const PictureArgs& p, const std::vector<viz::Image>& images,
+                    bool with_title) {
   viz::OverlayOptions o;
   o.cell = p.cell;
   if (with_title) o.title = p.title_given ? p.title : "kept tokens";
   o.view_names = view_names(p, layout.num_views());
-  return viz::render_kept_overlay(layout, s.kept, images, o);
+  o.placements = placements(p, layout, images);
+  return viz::kept_overlay_figure(layout, s.kept.data(), s.kept.size(), images, o);
 }
 
-void write(const viz::Image& image, const std::string& path, nlohmann::json extra = {}) {
-  viz::write_png(path, image);
-  nlohmann::json j = {{"output", path}, {"width", image.width}, {"height", image.height}};
+void write(const viz::Figure& figure, const PictureArgs& p, nlohmann::json extra = {}) {
+  const viz::FileFormat format =
+      p.format.empty() ? viz::file_format_of(p.output) : viz::parse_file_format(p.format);
+  figure.write(p.output, format);
+  nlohmann::json j = {{"output", p.output},
+                      {"format", viz::file_format_name(format)},
+                      {"width", figure.width()},
+                      {"height", figure.height()}};
   if (extra.is_object())
     for (auto it = extra.begin(); it != extra.end(); ++it) j[it.key()] = it.value();
   print_json(j);
@@ -222,7 +283,7 @@ std::vector<float> inter_scores(const FeaturesFile& f, Index episode, const std:
 void add_viz(CLI::App& root) {
   CLI::App* viz = root.add_subcommand(
       "viz",
-      "Draw PNG pictures of the scores and of what is kept: heatmap (S_intra or refined S per "
+      "Draw pictures (PNG, SVG or PDF) of the scores and of what is kept: heatmap (S_intra or refined S per "
       "view), overlay (the kept tokens), select (both, from a scores file), timeline (S_inter of "
       "each camera over an episode). Prints the written file and its size as JSON.");
   viz->require_subcommand(1);
@@ -243,7 +304,7 @@ void add_viz(CLI::App& root) {
       const Observation obs = load_observation(*o);
       const BasicSelection<float> s = score(*o, obs);
       const auto images = camera_images(*p, obs.layout.num_views());
-      write(heatmap(obs.layout, s, o->refined, o->selection, *p, images), p->output);
+      write(heatmap(obs.layout, s, o->refined, o->selection, *p, images), *p);
     });
   }
   {
@@ -261,7 +322,7 @@ void add_viz(CLI::App& root) {
       const Observation obs = load_observation(*o);
       const BasicSelection<float> s = score(*o, obs);
       const auto images = camera_images(*p, obs.layout.num_views());
-      write(overlay(obs.layout, s, *p, images, true), p->output, {{"K", s.kept.size()}});
+      write(overlay(obs.layout, s, *p, images, true), *p, {{"K", s.kept.size()}});
     });
   }
   {
@@ -286,9 +347,10 @@ void add_viz(CLI::App& root) {
       Selector<float> selector(f.layout, to_options(*sel, f.layout.num_views()));
       const BasicSelection<float> s = selector.select(f.intra.data(), f.inter.data());
       const auto images = camera_images(*p, f.layout.num_views());
-      const viz::Image top = heatmap(f.layout, s, *refined, *sel, *p, images);
-      const viz::Image bottom = overlay(f.layout, s, *p, images, false);
-      write(viz::stack_vertical({top, bottom}, 16), p->output, {{"K", s.kept.size()}});
+      // Both figures put the views in the same columns: stacked, they line up.
+      const viz::Figure top = heatmap(f.layout, s, *refined, *sel, *p, images);
+      const viz::Figure bottom = overlay(f.layout, s, *p, images, false);
+      write(viz::stack_figures({top, bottom}, 16), *p, {{"K", s.kept.size()}});
     });
   }
   {
@@ -313,8 +375,8 @@ void add_viz(CLI::App& root) {
                     "drawn as bands");
     cmd->add_option("--arm", *arms,
                     "arms whose phases are drawn, comma-separated (default: the lowest-numbered "
-                    "arm with a non-idle interval in the episode; bands of arms working at once "
-                    "are drawn over each other)");
+                    "arm with a non-idle interval in the episode); each arm's bands are labelled "
+                    "in a row of their own, named after the arm");
     cmd->add_option("--plot-size", *plot, "plot area in pixels, WxH (each >= 32)")
         ->capture_default_str();
     add_picture_options(*cmd, *p, false);
@@ -330,7 +392,8 @@ void add_viz(CLI::App& root) {
       const std::vector<float> inter = inter_scores(f, *episode, *weights);
 
       viz::TimelineOptions t;
-      t.title = cmd->count("--title") ? p->title : "S_inter, episode " + std::to_string(*episode);
+      t.title = cmd->count("--title") ? p->title
+                                      : "Inter-view scores, episode " + std::to_string(*episode);
       t.camera_names = view_names(*p, views);
       t.plot_width = int(pw);
       t.plot_height = int(ph);
@@ -339,27 +402,22 @@ void add_viz(CLI::App& root) {
         for (const PhaseInterval& i : load_phase_intervals(*phases).intervals())
           if (i.episode == *episode && i.phase != Phase::idle && i.first < frames)
             intervals.push_back(i);
-        // Default: one arm's bands, since the bands of two arms working at once would be
-        // drawn over each other (intervals() is sorted by arm, so this is the first one).
+        // Default: one arm's bands (intervals() is sorted by arm, so this is the first one).
         std::set<Index> shown(arm_list.begin(), arm_list.end());
         if (shown.empty() && !intervals.empty()) shown.insert(intervals.front().arm);
         intervals.erase(std::remove_if(intervals.begin(), intervals.end(),
                                        [&](const PhaseInterval& i) { return !shown.count(i.arm); }),
                         intervals.end());
-        std::set<Index> arms_drawn;
-        for (const PhaseInterval& i : intervals) arms_drawn.insert(i.arm);
-        for (const PhaseInterval& i : intervals) {
-          std::string label = phase_name(i.phase);
-          if (arms_drawn.size() > 1) label = "arm " + std::to_string(i.arm) + ": " + label;
+        for (const PhaseInterval& i : intervals)
           // Frames past the features' end are not plotted; the band stops with the plot.
-          t.phases.push_back({i.first, std::min(i.last, frames - 1), label});
-        }
+          t.phases.push_back({i.first, std::min(i.last, frames - 1), phase_name(i.phase),
+                              "arm " + std::to_string(i.arm)});
       }
       nlohmann::json scores = nlohmann::json::array();
       for (Index i = 0; i < frames; ++i)
         scores.push_back(
             std::vector<float>(inter.begin() + i * views, inter.begin() + (i + 1) * views));
-      write(viz::render_inter_timeline(inter, views, t), p->output,
+      write(viz::inter_timeline_figure(inter.data(), frames, views, t), *p,
             {{"episode", *episode}, {"frames", frames}, {"inter", scores}});
     });
   }

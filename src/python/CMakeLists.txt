@@ -33,7 +33,7 @@ set_target_properties(bfa_python PROPERTIES
   LIBRARY_OUTPUT_DIRECTORY ${package_dir})
 target_include_directories(bfa_python PRIVATE
   ${CMAKE_CURRENT_SOURCE_DIR} ${PROJECT_SOURCE_DIR}/src/cli ${BFA_DLPACK_INCLUDE_DIR})
-target_link_libraries(bfa_python PRIVATE bfa::bfa CLI11::CLI11 nlohmann_json::nlohmann_json)
+target_link_libraries(bfa_python PRIVATE bfa::bfa bfa::viz CLI11::CLI11 nlohmann_json::nlohmann_json)
 target_compile_options(bfa_python PRIVATE $<$<CXX_COMPILER_ID:GNU,Clang>:-Wall -Wextra>)
 
 # The pure-Python files, linked next to the extension (edits show without a rebuild; a new

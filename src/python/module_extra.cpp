@@ -729,9 +729,71 @@ tensors: the names; metadata: dict; tensor(name): float64 numpy copy; info(name)
   v.def("stack_vertical", &viz::stack_vertical, py::arg("images"), py::arg("gap") = 0,
         py::arg("background") = viz::kWhite);
 
+  py::class_<viz::ImagePlacement>(
+      v, "ImagePlacement",
+      "Where a camera image lies on its view's grid, in patch units: columns [x0, x1), rows "
+      "[y0, y1); the default stretches it over the grid.")
+      .def(py::init([](double x0, double y0, double x1, double y1) {
+             return viz::ImagePlacement{x0, y0, x1, y1};
+           }),
+           py::arg("x0") = 0.0, py::arg("y0") = 0.0, py::arg("x1") = 0.0, py::arg("y1") = 0.0)
+      .def_readwrite("x0", &viz::ImagePlacement::x0)
+      .def_readwrite("y0", &viz::ImagePlacement::y0)
+      .def_readwrite("x1", &viz::ImagePlacement::x1)
+      .def_readwrite("y1", &viz::ImagePlacement::y1)
+      .def_property_readonly("stretched", &viz::ImagePlacement::stretched);
+  v.def(
+      "placement_for",
+      [](const std::string& mode, Index w, Index h, const py::handle& grid,
+         const py::handle& patch) {
+        if (mode != "pad" && mode != "plain" && mode != "none")
+          value_error("mode must be 'pad', 'plain' or 'none', got '" + mode + "'");
+        const auto g = grid.cast<std::pair<Index, Index>>();
+        return viz::placement_for(mode == "pad"     ? ResizeMode::with_pad
+                                  : mode == "plain" ? ResizeMode::plain
+                                                    : ResizeMode::none,
+                                  w, h, Grid{g.first, g.second}, to_patch(patch));
+      },
+      py::arg("mode"), py::arg("image_width"), py::arg("image_height"), py::arg("grid"),
+      py::arg("patch") = 14,
+      "The placement of a camera image on a (rows, cols) grid after the encoder's resize "
+      "('pad' as openpi's resize_with_pad, or 'plain'), as annotate maps boxes.");
+  py::class_<viz::TextBox>(v, "TextBox", "Where a label was drawn, in figure pixels.")
+      .def_readonly("x", &viz::TextBox::x)
+      .def_readonly("y", &viz::TextBox::y)
+      .def_readonly("width", &viz::TextBox::width)
+      .def_readonly("height", &viz::TextBox::height)
+      .def_readonly("text", &viz::TextBox::text);
+  py::class_<viz::Figure>(v, "Figure",
+                          "A drawn picture: rasterise() it, or write() it as PNG, SVG or PDF.")
+      .def_property_readonly("width", &viz::Figure::width)
+      .def_property_readonly("height", &viz::Figure::height)
+      .def_property_readonly("text_boxes", &viz::Figure::text_boxes)
+      .def("rasterise", &viz::Figure::rasterise)
+      .def(
+          "encode",
+          [](const viz::Figure& f, const std::string& format) {
+            const auto b = f.encode(viz::parse_file_format(format));
+            return py::bytes(reinterpret_cast<const char*>(b.data()), b.size());
+          },
+          py::arg("format") = "png")
+      .def(
+          "write",
+          [](const viz::Figure& f, const std::string& path, const std::string& format) {
+            if (format.empty())
+              f.write(path);
+            else
+              f.write(path, viz::parse_file_format(format));
+          },
+          py::arg("path"), py::arg("format") = "",
+          "Writes the file; the format is 'png', 'svg' or 'pdf', or by default the path's "
+          "extension's.");
+  v.def("stack_figures", &viz::stack_figures, py::arg("figures"), py::arg("gap") = 0,
+        py::arg("background") = viz::kWhite);
   py::class_<viz::FigureStyle>(v, "FigureStyle")
       .def(py::init<>())
-      .def_readwrite("text_scale", &viz::FigureStyle::text_scale)
+      .def_readwrite("font_family", &viz::FigureStyle::font_family)
+      .def_readwrite("font_size", &viz::FigureStyle::font_size)
       .def_readwrite("margin", &viz::FigureStyle::margin)
       .def_readwrite("gap", &viz::FigureStyle::gap)
       .def_readwrite("background", &viz::FigureStyle::background)
@@ -752,6 +814,7 @@ tensors: the names; metadata: dict; tensor(name): float64 numpy copy; info(name)
             o.range = r == "unit" ? viz::ValueRange::unit : viz::ValueRange::data;
           })
       .def_readwrite("heat_opacity", &viz::HeatmapOptions::heat_opacity)
+      .def_readwrite("placements", &viz::HeatmapOptions::placements)
       .def_readwrite("style", &viz::HeatmapOptions::style);
   py::class_<viz::OverlayOptions>(v, "OverlayOptions")
       .def(py::init<>())
@@ -762,12 +825,16 @@ tensors: the names; metadata: dict; tensor(name): float64 numpy copy; info(name)
       .def_readwrite("outline_width", &viz::OverlayOptions::outline_width)
       .def_readwrite("outline", &viz::OverlayOptions::outline)
       .def_readwrite("canvas", &viz::OverlayOptions::canvas)
+      .def_readwrite("placements", &viz::OverlayOptions::placements)
       .def_readwrite("style", &viz::OverlayOptions::style);
   py::class_<viz::Phase>(v, "TimelinePhase", "A labelled band of frames behind a timeline.")
-      .def(py::init([](Index first, Index last, const std::string& label) {
-             return viz::Phase{first, last, label};
+      .def(py::init([](Index first, Index last, const std::string& label,
+                       const std::string& lane) {
+             return viz::Phase{first, last, label, lane};
            }),
-           py::arg("first_frame"), py::arg("last_frame"), py::arg("label"))
+           py::arg("first_frame"), py::arg("last_frame"), py::arg("label"),
+           py::arg("lane") = "")
+      .def_readwrite("lane", &viz::Phase::lane)
       .def_readwrite("first_frame", &viz::Phase::first_frame)
       .def_readwrite("last_frame", &viz::Phase::last_frame)
       .def_readwrite("label", &viz::Phase::label);
@@ -794,6 +861,36 @@ tensors: the names; metadata: dict; tensor(name): float64 numpy copy; info(name)
       py::arg("options") = viz::HeatmapOptions(),
       "Per-patch values [N] (S_intra, refined, labels) as a heatmap per view, over the camera "
       "images when given (Image or uint8 [H, W, 3]).");
+  v.def(
+      "heatmap_figure",
+      [](const ViewLayout& layout, const py::handle& values, const py::iterable& images,
+         const viz::HeatmapOptions& options) {
+        const Doubles d = to_doubles(values, "values");
+        return viz::heatmap_figure(layout, d.values.data(), d.values.size(), to_images(images),
+                                   options);
+      },
+      py::arg("layout"), py::arg("values"), py::arg("images") = py::list(),
+      py::arg("options") = viz::HeatmapOptions(), "render_heatmap as a Figure.");
+  v.def(
+      "kept_overlay_figure",
+      [](const ViewLayout& layout, const py::handle& kept, const py::iterable& images,
+         const viz::OverlayOptions& options) {
+        const Doubles d = to_doubles(kept, "kept");
+        std::vector<Index> k(d.values.begin(), d.values.end());
+        return viz::kept_overlay_figure(layout, k.data(), k.size(), to_images(images), options);
+      },
+      py::arg("layout"), py::arg("kept"), py::arg("images") = py::list(),
+      py::arg("options") = viz::OverlayOptions(), "render_kept_overlay as a Figure.");
+  v.def(
+      "inter_timeline_figure",
+      [](const py::handle& scores, const viz::TimelineOptions& options) {
+        const Doubles d = to_doubles(scores, "scores");
+        if (d.shape.size() != 2)
+          value_error("scores must be [frames, views], got shape " + shape_string(d.shape));
+        return viz::inter_timeline_figure(d.values.data(), d.shape[0], d.shape[1], options);
+      },
+      py::arg("scores"), py::arg("options") = viz::TimelineOptions(),
+      "render_inter_timeline as a Figure.");
   v.def(
       "render_kept_overlay",
       [](const ViewLayout& layout, const py::handle& kept, const py::iterable& images,

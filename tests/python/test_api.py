@@ -222,6 +222,20 @@ def test_pictures():
     assert tuple(bfa.viz.viridis(0.0)) == (68, 1, 84)
     st = bfa.viz.stack_vertical([im, tl], gap=4)
     assert st.height == im.height + tl.height + 4
+    fig = bfa.viz.heatmap_figure(layout, np.linspace(0, 1, N), options=o)
+    assert (fig.width, fig.height) == (im.width, im.height)
+    np.testing.assert_array_equal(fig.rasterise().pixels, im.pixels)
+    assert any(b.text == "S_intra" for b in fig.text_boxes)
+    import xml.etree.ElementTree as ET
+    assert ET.fromstring(fig.encode("svg")).tag.endswith("svg")
+    assert fig.encode("pdf")[:5] == b"%PDF-"
+    pl = bfa.viz.placement_for("pad", 160, 120, (8, 8), 14)
+    assert (pl.y0, pl.y1) == (1.0, 7.0)
+    ph = bfa.viz.TimelinePhase(0, 9, "reach", lane="arm 0")
+    opt = bfa.viz.TimelineOptions()
+    opt.phases = [ph]
+    tf = bfa.viz.inter_timeline_figure(np.full((20, 3), 0.5), opt)
+    assert any(b.text == "arm 0" for b in tf.text_boxes)
     with pytest.raises(ValueError):
         bfa.viz.render_heatmap(layout, np.zeros(N - 1))
     with pytest.raises(ValueError):
