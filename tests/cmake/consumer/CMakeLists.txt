@@ -22,6 +22,20 @@ else()
   find_package(bfa 0.1 CONFIG REQUIRED)
 endif()
 
+# The core library carries neither Cairo nor libpng (only bfa::viz, the pictures, does):
+# a program that does not draw needs neither their headers nor their libraries.
+get_target_property(core_libs bfa::bfa INTERFACE_LINK_LIBRARIES)
+if(core_libs MATCHES "[Cc][Aa][Ii][Rr][Oo]|PNG")
+  message(FATAL_ERROR "bfa::bfa depends on the pictures' libraries: ${core_libs}")
+endif()
+get_target_property(core_includes bfa::bfa INTERFACE_INCLUDE_DIRECTORIES)
+if(core_includes MATCHES "cairo")
+  message(FATAL_ERROR "bfa::bfa needs Cairo's headers: ${core_includes}")
+endif()
+if(NOT TARGET bfa::viz)
+  message(FATAL_ERROR "bfa::viz is missing, though libpng and Cairo are installed here")
+endif()
+
 add_executable(consumer main.cpp)
 target_link_libraries(consumer PRIVATE bfa::bfa)
 if(BFA_CONSUMER_FLAGS)
