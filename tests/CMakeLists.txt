@@ -10,7 +10,8 @@ function(bfa_add_test name)
     BFA_TEST_DATA_DIR="${CMAKE_CURRENT_SOURCE_DIR}/data"
     BFA_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
   gtest_discover_tests(${name} DISCOVERY_MODE PRE_TEST
-    PROPERTIES ENVIRONMENT "BFA_TEST_TMP=${CMAKE_CURRENT_BINARY_DIR}/tmp")
+    PROPERTIES ENVIRONMENT
+      "BFA_TEST_TMP=${CMAKE_CURRENT_BINARY_DIR}/tmp;LSAN_OPTIONS=suppressions=${CMAKE_CURRENT_SOURCE_DIR}/lsan.supp")
 endfunction()
 
 # Downstream use, both ways: add_subdirectory of the source tree, and find_package after

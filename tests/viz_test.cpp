@@ -17,6 +17,7 @@
 #include <map>
 #include <random>
 #include <string>
+#include <thread>
 #include <vector>
 
 namespace {
@@ -1098,6 +1099,23 @@ TEST(Layout, ViewFiguresKeepLabelsApartWithLongNames) {
   h.style.font_size = 30;
   expect_boxes_inside_and_apart(
       heatmap_figure(layout, ramp(n).data(), static_cast<std::size_t>(n), {}, h), "heatmap 30px");
+}
+
+TEST(Files, AFigureAndAStackOfItRasteriseInSeveralThreadsAlike) {
+  const ViewLayout layout = ViewLayout::uniform(2, 3, 4);
+  const Figure f = heatmap_figure(layout, ramp(24).data(), 24);
+  const Figure stack = stack_figures({f, f}, 4);
+  const Image want = f.rasterise();
+  const Image want_stack = stack.rasterise();
+  std::vector<int> same(8, 0);
+  std::vector<std::thread> threads;
+  for (int t = 0; t < 8; ++t)
+    threads.emplace_back([&, t] {
+      same[static_cast<std::size_t>(t)] =
+          t % 2 ? same_pixels(stack.rasterise(), want_stack) : same_pixels(f.rasterise(), want);
+    });
+  for (std::thread& t : threads) t.join();
+  for (int t = 0; t < 8; ++t) EXPECT_EQ(same[static_cast<std::size_t>(t)], 1) << "thread " << t;
 }
 
 // ---------------------------------------------------------------------------------------

@@ -215,7 +215,14 @@ Figure Canvas::finish(int width, int height, Rgb background) {
 namespace {
 
 /// Draws a figure's background and its drawing onto `cr` at (x, y).
+void lock_all(const Figure::Impl& f, std::vector<std::unique_lock<std::recursive_mutex>>& locks) {
+  locks.emplace_back(f.replaying);
+  for (const Figure& part : f.parts) lock_all(*part.impl(), locks);
+}
+
 void replay(cairo_t* cr, const Figure::Impl& f, double x, double y) {
+  std::vector<std::unique_lock<std::recursive_mutex>> locks;
+  lock_all(f, locks);
   set_source(cr, f.background);
   cairo_rectangle(cr, x, y, f.width, f.height);
   cairo_fill(cr);
@@ -367,7 +374,7 @@ Figure stack_figures(const std::vector<Figure>& figures, int gap, Rgb background
   for (const Figure& f : figures) {
     if (f.empty()) continue;
     internal::replay(cr, *f.impl(), 0, y);
-    impl->referenced.push_back(cairo_surface_reference(f.impl()->recording));
+    impl->parts.push_back(f);
     for (TextBox b : f.text_boxes()) {
       b.y += y;
       impl->boxes.push_back(std::move(b));
