@@ -768,7 +768,9 @@ tensors: the names; metadata: dict; tensor(name): float64 numpy copy; info(name)
                           "A drawn picture: rasterise() it, or write() it as PNG, SVG or PDF.")
       .def_property_readonly("width", &viz::Figure::width)
       .def_property_readonly("height", &viz::Figure::height)
-      .def_property_readonly("text_boxes", &viz::Figure::text_boxes)
+      // A copy: Python objects pointing into the figure would dangle once it is gone.
+      .def_property_readonly(
+          "text_boxes", [](const viz::Figure& f) { return std::vector<viz::TextBox>(f.text_boxes()); })
       .def("rasterise", &viz::Figure::rasterise)
       .def(
           "encode",

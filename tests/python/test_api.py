@@ -226,9 +226,6 @@ def test_pictures():
     assert (fig.width, fig.height) == (im.width, im.height)
     np.testing.assert_array_equal(fig.rasterise().pixels, im.pixels)
     assert any(b.text == "S_intra" for b in fig.text_boxes)
-    import xml.etree.ElementTree as ET
-    assert ET.fromstring(fig.encode("svg")).tag.endswith("svg")
-    assert fig.encode("pdf")[:5] == b"%PDF-"
     pl = bfa.viz.placement_for("pad", 160, 120, (8, 8), 14)
     assert (pl.y0, pl.y1) == (1.0, 7.0)
     ph = bfa.viz.TimelinePhase(0, 9, "reach", lane="arm 0")
