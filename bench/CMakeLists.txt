@@ -16,3 +16,9 @@ add_executable(bfa_bench
 )
 target_link_libraries(bfa_bench PRIVATE bfa::bfa benchmark::benchmark bfa_project_options
                                         ${CMAKE_DL_LIBS})
+
+# The accuracy cost of the reduced-precision heads (docs/performance.md): kept tokens and
+# scores against fp32 at the VLA shapes, and the demo's held-out recall. Not a timing.
+add_executable(bfa_precision_accuracy precision_accuracy.cpp)
+target_link_libraries(bfa_precision_accuracy PRIVATE bfa::bfa benchmark::benchmark
+                                                     bfa_project_options)

@@ -94,11 +94,83 @@ void prune_over_floor(benchmark::State& state, const Shape& shape) {
   state.SetItemsProcessed(state.iterations() * N);
 }
 
+// The three head precisions side by side: each iteration times one prune in fp32, bf16
+// and int8 (in that order, the same tokens), so all three see the same machine state.
+// Reports the p50 (thread CPU time) of each and `fp32/bf16`, `fp32/int8`: the medians of
+// the per-iteration speed-ups over fp32.
+void prune_precisions(benchmark::State& state, const Shape& shape) {
+  const ViewLayout layout = shape.layout();
+  const Index N = layout.num_tokens(), D = shape.dim;
+  const HeadPrecision modes[3] = {HeadPrecision::fp32, HeadPrecision::bf16, HeadPrecision::int8};
+  std::vector<Pruner<float>> pruners;
+  for (HeadPrecision p : modes) {
+    PrunerOptions o{shape.selection(), 1, 1};
+    o.head_precision = p;
+    pruners.emplace_back(shape.heads(), layout, o);
+  }
+  const RowMatrixXf& x = cached_tokens(N, D);
+  RowMatrixXf out(pruners[0].output_size(), D);
+  std::vector<double> t[3], r_bf16, r_int8;
+  const auto n = std::size_t(std::min<benchmark::IterationCount>(state.max_iterations, 1 << 20));
+  for (auto& v : t) v.reserve(n);
+  r_bf16.reserve(n);
+  r_int8.reserve(n);
+  for (auto& p : pruners) p.prune(token_map(x), mutable_token_map(out));  // warm, untimed
+  for (auto _ : state) {
+    double dt[3];
+    for (int i = 0; i < 3; ++i) {
+      const double t0 = thread_seconds();
+      const Selection& s = pruners[std::size_t(i)].prune(token_map(x), mutable_token_map(out));
+      benchmark::DoNotOptimize(&s);
+      benchmark::ClobberMemory();
+      dt[i] = thread_seconds() - t0;
+    }
+    state.SetIterationTime(dt[0] + dt[1] + dt[2]);
+    if (r_int8.size() < r_int8.capacity()) {
+      for (int i = 0; i < 3; ++i) t[i].push_back(dt[i]);
+      r_bf16.push_back(dt[0] / dt[1]);
+      r_int8.push_back(dt[0] / dt[2]);
+    }
+  }
+  const auto median = [](std::vector<double>& v) {
+    std::nth_element(v.begin(), v.begin() + std::ptrdiff_t(v.size() / 2), v.end());
+    return v[v.size() / 2];
+  };
+  if (r_int8.empty()) return;
+  state.counters["fp32_cpu_p50_us"] = median(t[0]) * 1e6;
+  state.counters["bf16_cpu_p50_us"] = median(t[1]) * 1e6;
+  state.counters["int8_cpu_p50_us"] = median(t[2]) * 1e6;
+  state.counters["fp32/bf16"] = median(r_bf16);
+  state.counters["fp32/int8"] = median(r_int8);
+  state.counters["K"] = double(pruners[0].output_size());
+}
+
+// One precision on its own (CallTimer's counters, as prune/<shape>).
+void prune_in(benchmark::State& state, const Shape& shape, HeadPrecision p) {
+  const ViewLayout layout = shape.layout();
+  PrunerOptions o{shape.selection(), 1, 1};
+  o.head_precision = p;
+  Pruner<float> pruner(shape.heads(), layout, o);
+  const RowMatrixXf& x = cached_tokens(layout.num_tokens(), shape.dim);
+  RowMatrixXf out(pruner.output_size(), shape.dim);
+  CallTimer(state).run([&] {
+    const Selection& s = pruner.prune(token_map(x), mutable_token_map(out));
+    benchmark::DoNotOptimize(&s);
+    benchmark::DoNotOptimize(out.data());
+    benchmark::ClobberMemory();
+  });
+  state.SetItemsProcessed(state.iterations() * layout.num_tokens());
+}
+
 const bool registered = [] {
   for (const Shape& s : vla_shapes()) {
     add("prune/" + s.name, [s](benchmark::State& st) { prune(st, s); });
     add("gather/" + s.name, [s](benchmark::State& st) { gather_kept(st, s); });
     add("prune_over_floor/" + s.name, [s](benchmark::State& st) { prune_over_floor(st, s); });
+    add("prune_precisions/" + s.name, [s](benchmark::State& st) { prune_precisions(st, s); });
+    for (HeadPrecision p : {HeadPrecision::bf16, HeadPrecision::int8})
+      add("prune_" + std::string(to_string(p)) + "/" + s.name,
+          [s, p](benchmark::State& st) { prune_in(st, s, p); });
   }
   for (const Shape& s : vla_shapes())
     for (Index t : {1, 2})

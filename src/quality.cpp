@@ -198,6 +198,7 @@ QualityReport run_quality(const QualityOptions& o,
   // 4. Scores of every held-out frame, as the pruner computes them.
   PrunerOptions popt;
   popt.selection = o.selection;
+  popt.head_precision = o.head_precision;
   Pruner<float> pruner(rep.heads, layout, popt);
   rep.budget = pruner.output_size();
   std::vector<Selection> scores;

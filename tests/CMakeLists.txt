@@ -51,7 +51,7 @@ bfa_add_test(bfa_io_tests safetensors_test.cpp file_test.cpp)
 bfa_add_test(bfa_viz_tests viz_test.cpp)
 bfa_add_test(bfa_core_tests
   tensor_test.cpp mlp_test.cpp heads_test.cpp spatial_weighting_test.cpp selection_test.cpp
-  pruner_test.cpp limits_test.cpp dispatch_test.cpp)
+  pruner_test.cpp limits_test.cpp dispatch_test.cpp precision_test.cpp)
 # The thread-safety contract. Header-only (its own instantiations), so that the tsan
 # preset builds this one file and not the library.
 add_executable(bfa_concurrency_tests concurrency_test.cpp $<TARGET_OBJECTS:bfa_kernels>)

@@ -47,6 +47,39 @@ TEST(Allocations, PruneDoesNotAllocateAfterConfiguration) {
   EXPECT_EQ(allocations_in([&] { pruner.prune(token_map(bf), mutable_token_map(bf_out)); }), 0);
 }
 
+TEST(Allocations, ReducedPrecisionPruneDoesNotAllocate) {
+  // bf16 and int8 heads (their converted weights and scratch are made at configuration),
+  // single observations and a batch on two threads, float and bfloat16 tokens.
+  const ViewLayout layout = ViewLayout::uniform(3, 16, 16);
+  const Index D = 1152, B = 2;
+  const auto heads = Heads<float>::random(D, 3, D, {256}, {64}, Activation::gelu, 3);
+  RowMatrixXf tokens = RowMatrixXf::Random(B * layout.num_tokens(), D);
+  RowMatrixX<Eigen::bfloat16> bf = tokens.topRows(layout.num_tokens()).cast<Eigen::bfloat16>();
+  for (HeadPrecision p : {HeadPrecision::bf16, HeadPrecision::int8}) {
+    PrunerOptions o;
+    o.max_batch = B;
+    o.threads = 2;
+    o.head_precision = p;
+    Pruner<float> pruner(heads, layout, o);
+    RowMatrixXf out(B * pruner.output_size(), D);
+    RowMatrixX<Eigen::bfloat16> bf_out(pruner.output_size(), D);
+    pruner.prune_batch(B, token_map(tokens), mutable_token_map(out));  // workers are up
+    const TokenMap<float> one(tokens.data(), layout.num_tokens(), D, D);
+    const MutableTokenMap<float> one_out(out.data(), pruner.output_size(), D, D);
+    EXPECT_EQ(allocations_in([&] {
+                for (int i = 0; i < 3; ++i) pruner.prune(one, one_out);
+              }),
+              0)
+        << to_string(p);
+    EXPECT_EQ(allocations_in([&] { pruner.prune(token_map(bf), mutable_token_map(bf_out)); }), 0)
+        << to_string(p);
+    EXPECT_EQ(
+        allocations_in([&] { pruner.prune_batch(B, token_map(tokens), mutable_token_map(out)); }),
+        0)
+        << to_string(p);
+  }
+}
+
 TEST(Allocations, BatchOnTwoThreadsDoesNotAllocate) {
   const ViewLayout layout = ViewLayout::uniform(3, 16, 16);
   const Index D = 256, B = 4;

@@ -12,6 +12,7 @@
 #include "bfa/layout.hpp"
 #include "bfa/limits.hpp"
 #include "bfa/mlp.hpp"
+#include "bfa/precision.hpp"
 #include "bfa/pruner.hpp"
 #include "bfa/quality.hpp"
 #include "bfa/selection.hpp"

@@ -139,6 +139,8 @@ struct Heads {
     const VectorX<Scalar>& intra() const noexcept { return intra_; }
     /// S_inter of every view (V), from the last `score`.
     const VectorX<Scalar>& inter() const noexcept { return inter_; }
+    /// The heads' GEMM arithmetic (make_workspace's `precision`).
+    HeadPrecision precision() const noexcept { return intra_ws_.precision(); }
 
    private:
     friend struct Heads;
@@ -149,12 +151,15 @@ struct Heads {
   };
 
   /// Allocates the scratch for scoring observations of `layout`.
-  Workspace make_workspace(const ViewLayout& layout) const {
+  /// @param precision  the arithmetic of both heads' GEMMs (precision.hpp; bf16 and int8
+  ///                   need Scalar = float and hold converted weights in the workspace)
+  Workspace make_workspace(const ViewLayout& layout,
+                           HeadPrecision precision = HeadPrecision::fp32) const {
     const Index N = layout.num_tokens(), V = layout.num_views();
     const Index chunk = std::min(N, detail::kHeadChunkRows);
     Workspace ws;
-    ws.intra_ws_ = intra.make_workspace(chunk);
-    ws.inter_ws_ = inter.make_workspace(1);
+    ws.intra_ws_ = intra.make_workspace(chunk, precision);
+    ws.inter_ws_ = inter.make_workspace(1, precision);
     ws.converted_.resize(chunk, token_dim());
     ws.summary_.resize(V, summary_dim());
     ws.intra_.resize(N);

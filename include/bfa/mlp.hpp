@@ -22,6 +22,7 @@
 #include "bfa/detail/gemm.hpp"
 #include "bfa/error.hpp"
 #include "bfa/limits.hpp"
+#include "bfa/precision.hpp"
 #include "bfa/tensor.hpp"
 
 namespace bfa {
@@ -127,10 +128,13 @@ class Mlp {
    public:
     Workspace() = default;
     Index max_rows() const noexcept { return max_rows_; }
+    /// The GEMMs' arithmetic (make_workspace's `precision`).
+    HeadPrecision precision() const noexcept { return precision_; }
 
    private:
     friend class Mlp;
     Index max_rows_ = 0;
+    HeadPrecision precision_ = HeadPrecision::fp32;
     RowMatrixX<Scalar> ping_, pong_;  // hidden activations, [max_rows, max hidden width]
     std::vector<detail::LayerGemm<Scalar>> gemms_;
   };
@@ -215,10 +219,18 @@ class Mlp {
   }
 
   /// Allocates the scratch for forward passes over up to `max_rows` rows.
-  Workspace make_workspace(Index max_rows) const {
+  /// @param precision  the GEMMs' arithmetic (precision.hpp); bf16 and int8 need float
+  ///                   and keep a converted copy of the weights in the workspace, so a
+  ///                   workspace made before the weights change keeps the old ones
+  /// @throws InvalidArgument for bf16/int8 in an Mlp<double>
+  Workspace make_workspace(Index max_rows, HeadPrecision precision = HeadPrecision::fp32) const {
     BFA_CHECK(max_rows >= 0, "max_rows=", max_rows, " must be >= 0");
+    BFA_CHECK((precision == HeadPrecision::fp32 || std::is_same_v<Scalar, float>),
+              "head precision ", to_string(precision),
+              " needs float heads, but these compute in double");
     Workspace ws;
     ws.max_rows_ = max_rows;
+    ws.precision_ = precision;
     const Index h = max_hidden_width();
     detail::checked_mul(detail::checked_mul(max_rows, std::max(h, in_features()),
                                             "an MLP workspace (rows x width)"),
@@ -228,7 +240,8 @@ class Mlp {
     ws.pong_.resize(max_rows, h);
     ws.gemms_.resize(layers_.size());
     for (std::size_t k = 0; k < layers_.size(); ++k)
-      ws.gemms_[k].reserve(max_rows, layers_[k].out_features(), layers_[k].in_features());
+      ws.gemms_[k].reserve(max_rows, layers_[k].out_features(), layers_[k].in_features(),
+                           precision, layers_[k].weight.data());
     return ws;
   }
 

@@ -20,6 +20,7 @@
 #include "bfa/layout.hpp"
 #include "bfa/limits.hpp"
 #include "bfa/mlp.hpp"
+#include "bfa/precision.hpp"
 #include "bfa/selection.hpp"
 #include "bfa/tensor.hpp"
 
@@ -134,6 +135,10 @@ struct PrunerOptions {
   SelectionOptions selection;  ///< α, β, SAW, strict
   Index max_batch = 1;         ///< largest batch `prune_batch` will be given, in [1, kMaxBatch]
   Index threads = 1;  ///< team size for `prune_batch` (1: the caller only), [1, kMaxThreads]
+  /// The heads' GEMM arithmetic (precision.hpp): fp32 (default), or opt-in bf16 / int8,
+  /// which need Pruner<float>. Reduced precision may change a few kept tokens
+  /// (docs/performance.md, "Reduced-precision heads").
+  HeadPrecision head_precision = HeadPrecision::fp32;
 };
 
 /// BFA++ token pruning with the two trained heads.
@@ -167,6 +172,9 @@ class Pruner {
     BFA_CHECK(options_.threads >= 1, "threads=", options_.threads, " must be >= 1");
     detail::check_limit(options_.max_batch, kMaxBatch, "max_batch", "kMaxBatch");
     detail::check_limit(options_.threads, kMaxThreads, "threads", "kMaxThreads");
+    BFA_CHECK((options_.head_precision == HeadPrecision::fp32 || std::is_same_v<Scalar, float>),
+              "head_precision=", to_string(options_.head_precision),
+              " needs Pruner<float>, but this Pruner computes in double");
     // One selection per batch item: N intra and Ŝ scores, K indices, V counts and scores.
     {
       const Index N = layout.num_tokens(), V = layout.num_views();
@@ -296,7 +304,7 @@ class Pruner {
   };
 
   Context make_context(const Selector<Scalar>& selector) const {
-    return Context{heads_.make_workspace(layout_), selector};
+    return Context{heads_.make_workspace(layout_, options_.head_precision), selector};
   }
 
   template <class T>

@@ -37,6 +37,8 @@ struct QualityOptions {
   Activation activation = Activation::gelu;
   TrainOptions train = default_train();
   SelectionOptions selection;           ///< α, β, SAW: paper defaults
+  /// The trained heads' GEMM arithmetic on the held-out frames (training is fp32).
+  HeadPrecision head_precision = HeadPrecision::fp32;
   std::vector<std::string> strategies;  ///< empty: strategy_names()
   Index timing_repeats = 3;             ///< calls per held-out frame timed for each strategy
 

@@ -277,6 +277,60 @@ void add_select(CLI::App& root) {
   });
 }
 
+// --- prune --precision bf16|int8 (the reduced-precision heads) ---
+// The default prune computes in double; a reduced head precision needs the float Pruner
+// (bfa/precision.hpp), so this path loads the heads and tokens as float and otherwise
+// prints what the double path prints, plus "head_precision".
+void prune_reduced(const SelectionArgs& args, const std::string& weights,
+                   const std::string& tokens, const std::string& output,
+                   HeadPrecision precision) {
+  const io::TokenFile<float> t = io::load_tokens<float>(tokens);
+  check_saw_limit(t.layout, tokens, !args.no_saw);
+  io::HeadsExpectation expect;
+  expect.token_dim = t.tokens.cols();
+  expect.num_views = t.layout.num_views();
+  if (t.cls.size() > 0) expect.summary_dim = t.cls.cols();
+  PrunerOptions o;
+  o.selection = to_options(args, t.layout.num_views());
+  o.head_precision = precision;
+  Pruner<float> pruner(io::load_heads<float>(weights, expect), t.layout, o);
+  const bool cls = t.cls.size() > 0;
+  RowMatrixXf rows;
+  nlohmann::json j;
+  std::vector<double> kept;
+  if (args.strategy != "bfapp") {
+    const Selection& sc =
+        cls ? pruner.select(token_map(t.tokens), token_map(t.cls)) : pruner.select(token_map(t.tokens));
+    const std::vector<float> intra = sc.intra, inter = sc.inter;
+    const StrategyResult r =
+        run_strategy(args, o.selection, t.layout, intra, inter, &t.tokens, nullptr);
+    j = strategy_json(t.layout, args.strategy, r);
+    j["intra"] = per_view(t.layout, intra);
+    rows = r.pooled;
+    if (r.kind == OutputKind::indices) {
+      rows.resize(Index(r.kept.size()), t.tokens.cols());
+      for (std::size_t i = 0; i < r.kept.size(); ++i) rows.row(Index(i)) = t.tokens.row(r.kept[i]);
+    }
+  } else {
+    rows.resize(pruner.output_size(), t.tokens.cols());
+    const Selection& s =
+        cls ? pruner.prune(token_map(t.tokens), mutable_token_map(rows), {}, token_map(t.cls))
+            : pruner.prune(token_map(t.tokens), mutable_token_map(rows));
+    j = selection_json(t.layout, s);
+    j["intra"] = per_view(t.layout, s.intra);
+    kept.assign(s.kept.begin(), s.kept.end());
+  }
+  j["head_precision"] = to_string(precision);
+  if (!output.empty()) {
+    io::SafetensorsWriter w;
+    w.add_matrix("pruned", rows.data(), {rows.rows(), rows.cols()});
+    if (args.strategy == "bfapp")
+      w.add_matrix("kept", kept.data(), {Index(kept.size())}, io::Dtype::F64);
+    w.write(output);
+  }
+  print_json(j);
+}
+
 void add_prune(CLI::App& root) {
   auto args = std::make_shared<SelectionArgs>();
   auto weights = std::make_shared<std::string>();
@@ -294,9 +348,18 @@ void add_prune(CLI::App& root) {
                   "also write the pruned tokens (pruned [K, D]) and kept indices to this "
                   "safetensors file");
   add_selection_options(*cmd, *args);
-  cmd->callback([args, weights, tokens, output] {
+  auto precision = std::make_shared<std::string>("fp32");
+  cmd->add_option("--precision", *precision,
+                  "the heads' GEMM arithmetic: fp32 (the default; this command then computes in "
+                  "double), or bf16 / int8 (opt-in reduced precision, the rest in float; "
+                  "docs/performance.md has what it costs)")
+      ->check(CLI::IsMember({"fp32", "bf16", "int8"}))
+      ->capture_default_str();
+  cmd->callback([args, weights, tokens, output, precision] {
     // Before any work: the output can be written and is not an input.
     if (!output->empty()) io::check_output_path(*output, {*weights, *tokens});
+    if (*precision != "fp32")
+      return prune_reduced(*args, *weights, *tokens, *output, parse_head_precision(*precision));
     const io::TokenFile<double> t = io::load_tokens<double>(*tokens);
     check_saw_limit(t.layout, *tokens, !args->no_saw);
     io::HeadsExpectation expect;

@@ -4,14 +4,17 @@
 # baseline set stays baseline. -ffp-contract=off: no multiply-add is fused unless the
 # code asks for it by name (the float pass's FMA intrinsics), so every set gives the
 # double sums' bits.
-set(bfa_kernel_sources dispatch.cpp kernels_baseline.cpp)
+set(bfa_kernel_sources dispatch.cpp kernels_baseline.cpp
+  qgemm_dispatch.cpp qgemm_kernels_baseline.cpp)
 set(bfa_x86 OFF)
 if(CMAKE_SYSTEM_PROCESSOR MATCHES "^(x86_64|AMD64|amd64)$" AND
    CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
   set(bfa_x86 ON)
-  list(APPEND bfa_kernel_sources kernels_avx2.cpp kernels_avx512.cpp)
-  set_source_files_properties(kernels_avx2.cpp PROPERTIES COMPILE_OPTIONS "-mavx2;-mfma")
-  set_source_files_properties(kernels_avx512.cpp PROPERTIES COMPILE_OPTIONS
+  list(APPEND bfa_kernel_sources kernels_avx2.cpp kernels_avx512.cpp
+    qgemm_kernels_avx2.cpp qgemm_kernels_avx512.cpp)
+  set_source_files_properties(kernels_avx2.cpp qgemm_kernels_avx2.cpp PROPERTIES
+    COMPILE_OPTIONS "-mavx2;-mfma")
+  set_source_files_properties(kernels_avx512.cpp qgemm_kernels_avx512.cpp PROPERTIES COMPILE_OPTIONS
     "-mavx512f;-mavx512dq;-mavx512bw;-mavx512vl;-mavx2;-mfma")
 endif()
 add_library(bfa_kernels OBJECT ${bfa_kernel_sources})

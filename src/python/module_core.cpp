@@ -712,11 +712,19 @@ struct SidePair {
 class PyPruner {
  public:
   PyPruner(const PyHeads& heads, const ViewLayout& layout, const SelectionOptions& options,
-           Index max_batch, Index threads, const std::string& precision) {
+           Index max_batch, Index threads, const std::string& precision,
+           const std::string& head_precision) {
     PrunerOptions o;
     o.selection = options;
     o.max_batch = max_batch;
     o.threads = threads;
+    if (head_precision != "fp32" && head_precision != "bf16" && head_precision != "int8")
+      value_error("head_precision must be 'fp32', 'bf16' or 'int8', got '" + head_precision +
+                  "'");
+    o.head_precision = parse_head_precision(head_precision);
+    if (o.head_precision != HeadPrecision::fp32 && precision == "float64")
+      value_error("head_precision='" + head_precision +
+                  "' needs precision='float32' (the float pruner), got precision='float64'");
     if (precision == "float32")
       p_ = std::make_unique<Pruner<float>>(convert_heads<float>(heads.h), layout, o);
     else if (precision == "float64")
@@ -752,6 +760,9 @@ class PyPruner {
     return visit([](const auto& p) -> const ViewLayout& { return p.layout(); });
   }
   const std::string& precision() const { return precision_; }
+  std::string head_precision() const {
+    return visit([](const auto& p) { return std::string(to_string(p.options().head_precision)); });
+  }
 
   PySelection select(const py::handle& tokens, const py::handle& cls) {
     const Inputs in = inputs(tokens, cls, false);
@@ -1435,11 +1446,14 @@ place (numpy, torch, JAX: DLPack or the buffer protocol; float32/float64/float16
 any row stride with a contiguous last axis) and writes K rows into `out` (a new array like
 the tokens when None: a torch tensor for torch tokens, else numpy). The GIL is released while
 C++ computes. precision: 'float32' (Pruner<float>, default) or 'float64' (Pruner<double>).
+head_precision: the heads' GEMM arithmetic, 'fp32' (default), or opt-in 'bf16' / 'int8'
+(float32 pruners only; a few kept tokens may differ from fp32, docs/python.md).
 )doc")
       .def(py::init<const PyHeads&, const ViewLayout&, const SelectionOptions&, Index, Index,
-                    const std::string&>(),
+                    const std::string&, const std::string&>(),
            py::arg("heads"), py::arg("layout"), py::arg("options") = SelectionOptions(),
-           py::arg("max_batch") = 1, py::arg("threads") = 1, py::arg("precision") = "float32")
+           py::arg("max_batch") = 1, py::arg("threads") = 1, py::arg("precision") = "float32",
+           py::arg("head_precision") = "fp32")
       .def(
           "prune",
           [](PyPruner& p, const py::handle& tokens, const py::handle& cls, const py::handle& out,
@@ -1474,6 +1488,8 @@ side    arrays of N rows gathered with the tokens (e.g. position embeddings): ea
       .def_property_readonly("max_batch", &PyPruner::max_batch)
       .def_property_readonly("threads", &PyPruner::threads)
       .def_property_readonly("precision", &PyPruner::precision)
+      .def_property_readonly("head_precision", &PyPruner::head_precision,
+                             "'fp32', 'bf16' or 'int8': the heads' GEMM arithmetic")
       .def_property_readonly("layout", &PyPruner::layout);
 
   m.def(

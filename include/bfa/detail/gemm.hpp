@@ -7,10 +7,18 @@
 /// This wrapper builds Eigen's blocking object once (`reserve`, at configuration) and then
 /// drives Eigen's own GEMM kernel with it, so the arithmetic is Eigen's and the call is
 /// allocation-free. With BFA_WITH_BLAS the same call goes to cblas_?gemm.
+///
+/// A float layer may instead run in reduced precision (HeadPrecision, detail/quant.hpp):
+/// `reserve` then takes the weights and keeps their converted copy (bf16-rounded floats,
+/// or packed int8 with per-channel scales) and the per-call scratch, so `run` stays
+/// allocation-free and reads its own copy, not the `w` it is given.
 
 #include <Eigen/Core>
+#include <algorithm>
+#include <cstdint>
 #include <memory>
 #include <type_traits>
+#include <vector>
 
 #ifdef BFA_WITH_BLAS
 #include <cblas.h>
@@ -19,6 +27,9 @@
 extern "C" void openblas_set_num_threads(int) __attribute__((weak));
 #endif
 
+#include "bfa/detail/quant.hpp"
+#include "bfa/error.hpp"
+#include "bfa/precision.hpp"
 #include "bfa/tensor.hpp"
 
 namespace bfa::detail {
@@ -39,13 +50,27 @@ class LayerGemm {
   LayerGemm() = default;
   LayerGemm(LayerGemm&&) noexcept = default;
   LayerGemm& operator=(LayerGemm&&) noexcept = default;
+  LayerGemm(const LayerGemm&) = delete;
+  LayerGemm& operator=(const LayerGemm&) = delete;
 
   /// Sizes the packing buffers for up to `rows` input rows of width `in` and `out`
-  /// outputs. Calls with fewer rows reuse them; allocates.
-  void reserve(Index rows, Index out, Index in) {
+  /// outputs. Calls with fewer rows reuse them; allocates. With a precision other than
+  /// fp32 (float only), `w` ([out, in], row stride in) is converted here and `run` uses
+  /// the converted copy.
+  /// @throws InvalidArgument for bf16/int8 with Scalar = double, or without weights.
+  void reserve(Index rows, Index out, Index in, HeadPrecision precision = HeadPrecision::fp32,
+               const Scalar* w = nullptr) {
     rows_ = rows;
     out_ = out;
     in_ = in;
+    precision_ = precision;
+    if (precision != HeadPrecision::fp32) {
+      BFA_CHECK((std::is_same_v<Scalar, float>), "head precision ", to_string(precision),
+                " needs float heads, but these compute in double");
+      BFA_CHECK(w != nullptr, "head precision ", to_string(precision),
+                " needs the layer's weights at reserve");
+      if constexpr (std::is_same_v<Scalar, float>) convert(rows, w);
+    }
 #ifdef BFA_WITH_BLAS
     // One thread inside each GEMM: OpenBLAS's threaded split rounds differently from its
     // single-thread kernel, and prune_batch runs its own team (docs/performance.md).
@@ -64,12 +89,34 @@ class LayerGemm {
   /// stride `in` (torch.nn.Linear's layout); x and y are row-major with the given strides.
   void run(const Scalar* x, Index x_stride, Index rows, const Scalar* w, Scalar* y,
            Index y_stride) noexcept {
+    if constexpr (std::is_same_v<Scalar, float>) {
+      if (precision_ == HeadPrecision::int8) {
+        BFA_ASSERT(rows <= rows_);
+        const QuantKernels& k = quant_kernels();
+        k.quantize_rows(x, x_stride, rows, in_, packed_in_, act_.data(), act_scale_.data());
+        k.gemm_int8(act_.data(), rows, act_scale_.data(), packed(), y, y_stride);
+        return;
+      }
+      if (precision_ == HeadPrecision::bf16) {
+        BFA_ASSERT(rows <= rows_);
+        quant_kernels().round_bf16(x, x_stride, rows, in_, rounded_x_.data(), in_);
+        multiply(rounded_x_.data(), in_, rows, rounded_w_.data(), y, y_stride, Scalar(1));
+        return;
+      }
+    }
     multiply(x, x_stride, rows, w, y, y_stride, Scalar(1));
   }
+
+  HeadPrecision precision() const noexcept { return precision_; }
 
   /// y[rows, out] = x[rows, in] · w[out, in]ᵀ (y is only written).
   void assign(const Scalar* x, Index x_stride, Index rows, const Scalar* w, Scalar* y,
               Index y_stride) noexcept {
+    if (precision_ != HeadPrecision::fp32) {
+      RowMap<Scalar>(y, rows, out_, Eigen::OuterStride<>(y_stride)).setZero();
+      run(x, x_stride, rows, w, y, y_stride);
+      return;
+    }
 #ifndef BFA_WITH_BLAS
     RowMap<Scalar>(y, rows, out_, Eigen::OuterStride<>(y_stride)).setZero();
 #endif
@@ -119,9 +166,42 @@ class LayerGemm {
 #endif
   }
 
+  // The reduced-precision copies of the weights and the per-call scratch (float only).
+  void convert(Index rows, const float* w) {
+    if (precision_ == HeadPrecision::bf16) {
+      rounded_w_.resize(std::size_t(out_ * in_));
+      rounded_x_.resize(std::size_t(rows * in_));
+      quant_kernels().round_bf16(w, in_, out_, in_, rounded_w_.data(), in_);
+      return;
+    }
+    packed_in_ = (in_ + 3) / 4 * 4;
+    packed_out_ = (out_ + 15) / 16 * 16;
+    packed_w_.resize(std::size_t(packed_int8_bytes(out_, in_)));
+    comp_.resize(std::size_t(packed_out_));
+    w_scale_.resize(std::size_t(packed_out_));
+    act_.resize(std::size_t(std::max<Index>(rows, 1) * packed_in_));
+    act_scale_.resize(std::size_t(std::max<Index>(rows, 1)));
+    pack_int8(w, out_, in_, packed_w_.data(), comp_.data(), w_scale_.data());
+  }
+
+  PackedInt8 packed() const noexcept {
+    return PackedInt8{packed_w_.data(), comp_.data(), w_scale_.data(), out_, in_, packed_out_,
+                      packed_in_};
+  }
+
+  template <class T>
+  using AlignedVector = std::vector<T, Eigen::aligned_allocator<T>>;  // 64-byte aligned
+
   Index rows_ = 0;
   Index out_ = 0;
   Index in_ = 0;
+  HeadPrecision precision_ = HeadPrecision::fp32;
+  AlignedVector<float> rounded_w_, rounded_x_;       // bf16
+  AlignedVector<std::int8_t> packed_w_;              // int8
+  AlignedVector<std::int32_t> comp_;
+  AlignedVector<float> w_scale_, act_scale_;
+  AlignedVector<std::uint8_t> act_;
+  Index packed_in_ = 0, packed_out_ = 0;
 #ifndef BFA_WITH_BLAS
   std::unique_ptr<Blocking> blocking_;
 #endif

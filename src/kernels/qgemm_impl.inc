@@ -1,0 +1,221 @@
+// The reduced-precision head kernels (include/bfa/detail/quant.hpp), compiled once per
+// instruction set: src/kernels/qgemm_kernels_<set>.cpp define BFA_KERNEL_ISA and
+// BFA_KERNEL_ENUM, include this file and are compiled with that set's flags and
+// -ffp-contract=off. The isolation rules of kernels_impl.inc hold here too: no Eigen, no
+// standard-library templates or inline functions, everything in an anonymous namespace
+// inside bfa::kernels::<set> (tests/cmake/check_kernel_objects.cmake checks the object).
+//
+// The int8 product is an exact int32 sum on every set, and the float epilogue is the
+// same three rounded operations in the same order, so every set gives the same bits. The
+// AVX-512 set runs the AVX2 code (its flags include AVX2): AVX-512 BW would double the
+// lanes but not the multiplies per cycle on the cores measured, and without VNNI there is
+// no fused u8·s8 dot product to gain from.
+#include "bfa/detail/quant.hpp"
+
+#if defined(__AVX2__)
+#include <immintrin.h>
+#endif
+
+namespace bfa::kernels::BFA_KERNEL_ISA {
+namespace {
+
+using detail::KIndex;
+using detail::PackedInt8;
+
+// max(x, m) with the SSE/AVX rule: m when x is NaN.
+inline float max_rule(float x, float m) {
+  return x > m ? x : m;
+}
+inline float min_rule(float x, float m) {
+  return x < m ? x : m;
+}
+inline float abs_bits(float x) {
+  unsigned u;
+  __builtin_memcpy(&u, &x, 4);
+  u &= 0x7fffffffu;
+  __builtin_memcpy(&x, &u, 4);
+  return x;
+}
+inline std::uint8_t quantize_one(float x, float inv) {
+  float t = x * inv;
+  t = max_rule(t, -127.0f);
+  t = min_rule(t, 127.0f);
+  return std::uint8_t(int(__builtin_rintf(t)) + 128);
+}
+
+void quantize_rows(const float* x, KIndex stride, KIndex rows, KIndex cols, KIndex padded_cols,
+                   std::uint8_t* dst, float* scale) {
+  for (KIndex r = 0; r < rows; ++r) {
+    const float* row = x + r * stride;
+    std::uint8_t* out = dst + r * padded_cols;
+    KIndex c = 0;
+    float m = 0.0f;
+#if defined(__AVX2__)
+    const __m256 sign = _mm256_castsi256_ps(_mm256_set1_epi32(0x7fffffff));
+    __m256 mv = _mm256_setzero_ps();
+    for (; c + 8 <= cols; c += 8) mv = _mm256_max_ps(_mm256_and_ps(_mm256_loadu_ps(row + c), sign), mv);
+    float lanes[8];
+    _mm256_storeu_ps(lanes, mv);
+    for (int i = 0; i < 8; ++i) m = max_rule(lanes[i], m);
+#endif
+    for (; c < cols; ++c) m = max_rule(abs_bits(row[c]), m);
+    const float inv = m > 0.0f ? 127.0f / m : 0.0f;
+    scale[r] = m > 0.0f ? m / 127.0f : 0.0f;
+    c = 0;
+#if defined(__AVX2__)
+    const __m256 vinv = _mm256_set1_ps(inv), lo = _mm256_set1_ps(-127.0f),
+                 hi = _mm256_set1_ps(127.0f);
+    const __m256i off = _mm256_set1_epi32(128);
+    const __m256i order = _mm256_setr_epi32(0, 4, 1, 5, 2, 6, 3, 7);
+    auto q8 = [&](const float* p) {
+      __m256 t = _mm256_mul_ps(_mm256_loadu_ps(p), vinv);
+      t = _mm256_min_ps(_mm256_max_ps(t, lo), hi);
+      return _mm256_add_epi32(_mm256_cvtps_epi32(t), off);
+    };
+    for (; c + 32 <= cols; c += 32) {
+      const __m256i ab = _mm256_packus_epi32(q8(row + c), q8(row + c + 8));
+      const __m256i cd = _mm256_packus_epi32(q8(row + c + 16), q8(row + c + 24));
+      const __m256i bytes = _mm256_permutevar8x32_epi32(_mm256_packus_epi16(ab, cd), order);
+      _mm256_storeu_si256(reinterpret_cast<__m256i*>(out + c), bytes);
+    }
+#endif
+    for (; c < cols; ++c) out[c] = quantize_one(row[c], inv);
+    for (; c < padded_cols; ++c) out[c] = 128;
+  }
+}
+
+// y[m, n0..n0+16) += the dequantised sums acc[m][0..16) (columns below w.out only).
+inline void store_row(const std::int32_t* acc, const PackedInt8& w, KIndex n0, float a_scale,
+                      float* y) {
+  for (KIndex j = 0; j < 16 && n0 + j < w.out; ++j) {
+    const float r = float(acc[j] - w.comp[n0 + j]) * w.scale[n0 + j];
+    y[n0 + j] = y[n0 + j] + r * a_scale;
+  }
+}
+
+#if defined(__AVX2__)
+// MR rows x 16 output channels (two packets of 8) over the whole depth.
+template <int MR>
+void micro(const std::uint8_t* a, KIndex lda, const std::int8_t* panel, KIndex k4s,
+           const float* a_scale, const PackedInt8& w, KIndex n0, float* y, KIndex y_stride) {
+  __m256i acc[MR][2];
+  for (int i = 0; i < MR; ++i) acc[i][0] = acc[i][1] = _mm256_setzero_si256();
+  const __m256i ones = _mm256_set1_epi16(1);
+  const std::int8_t* p0 = panel;
+  const std::int8_t* p1 = panel + k4s * 32;
+  for (KIndex k = 0; k < k4s; ++k) {
+    const __m256i w0 = _mm256_load_si256(reinterpret_cast<const __m256i*>(p0 + k * 32));
+    const __m256i w1 = _mm256_load_si256(reinterpret_cast<const __m256i*>(p1 + k * 32));
+#pragma GCC unroll 8
+    for (int i = 0; i < MR; ++i) {
+      int v;
+      __builtin_memcpy(&v, a + i * lda + k * 4, 4);
+      const __m256i b = _mm256_set1_epi32(v);
+      acc[i][0] = _mm256_add_epi32(acc[i][0], _mm256_madd_epi16(_mm256_maddubs_epi16(b, w0), ones));
+      acc[i][1] = _mm256_add_epi32(acc[i][1], _mm256_madd_epi16(_mm256_maddubs_epi16(b, w1), ones));
+    }
+  }
+  const bool full = n0 + 16 <= w.out;
+  const __m256i c0 = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(w.comp + n0));
+  const __m256i c1 = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(w.comp + n0 + 8));
+  const __m256 s0 = _mm256_loadu_ps(w.scale + n0), s1 = _mm256_loadu_ps(w.scale + n0 + 8);
+  for (int i = 0; i < MR; ++i) {
+    float* yr = y + i * y_stride;
+    const __m256 as = _mm256_set1_ps(a_scale[i]);
+    const __m256 r0 = _mm256_mul_ps(_mm256_cvtepi32_ps(_mm256_sub_epi32(acc[i][0], c0)), s0);
+    const __m256 r1 = _mm256_mul_ps(_mm256_cvtepi32_ps(_mm256_sub_epi32(acc[i][1], c1)), s1);
+    if (full) {
+      _mm256_storeu_ps(yr + n0, _mm256_add_ps(_mm256_loadu_ps(yr + n0), _mm256_mul_ps(r0, as)));
+      _mm256_storeu_ps(yr + n0 + 8,
+                       _mm256_add_ps(_mm256_loadu_ps(yr + n0 + 8), _mm256_mul_ps(r1, as)));
+    } else {
+      std::int32_t sums[16];
+      _mm256_storeu_si256(reinterpret_cast<__m256i*>(sums), acc[i][0]);
+      _mm256_storeu_si256(reinterpret_cast<__m256i*>(sums + 8), acc[i][1]);
+      store_row(sums, w, n0, a_scale[i], yr);
+    }
+  }
+}
+
+constexpr int kMr = 6;        // rows per register block: 12 accumulators, 2 weight packets
+constexpr KIndex kMb = 64;    // rows per cache block: 64 rows of 1152 bytes, and all the
+                              // weights (295 KB at 1152 x 256), stay in L2
+
+template <int MR>
+void micro_rows(const std::uint8_t* a, KIndex lda, int rows, const std::int8_t* panel, KIndex k4s,
+                const float* a_scale, const PackedInt8& w, KIndex n0, float* y, KIndex y_stride) {
+  if constexpr (MR > 1) {
+    if (rows < MR) {
+      micro_rows<MR - 1>(a, lda, rows, panel, k4s, a_scale, w, n0, y, y_stride);
+      return;
+    }
+  }
+  micro<MR>(a, lda, panel, k4s, a_scale, w, n0, y, y_stride);
+}
+
+void gemm_int8(const std::uint8_t* a, KIndex rows, const float* a_scale, const PackedInt8& w,
+               float* y, KIndex y_stride) {
+  const KIndex k4s = w.padded_in / 4, lda = w.padded_in;
+  for (KIndex m0 = 0; m0 < rows; m0 += kMb) {
+    const KIndex m1 = m0 + kMb < rows ? m0 + kMb : rows;
+    for (KIndex n0 = 0; n0 < w.padded_out; n0 += 16) {
+      const std::int8_t* panel = w.weights + (n0 / 8) * k4s * 32;
+      for (KIndex m = m0; m < m1; m += kMr) {
+        const int r = int(m1 - m < kMr ? m1 - m : kMr);
+        micro_rows<kMr>(a + m * lda, lda, r, panel, k4s, a_scale + m, w, n0, y + m * y_stride,
+                        y_stride);
+      }
+    }
+  }
+}
+#else
+// The same sums in plain integer code (baseline x86-64 and other CPUs).
+void gemm_int8(const std::uint8_t* a, KIndex rows, const float* a_scale, const PackedInt8& w,
+               float* y, KIndex y_stride) {
+  const KIndex k4s = w.padded_in / 4, lda = w.padded_in;
+  for (KIndex m = 0; m < rows; ++m) {
+    const std::uint8_t* ar = a + m * lda;
+    for (KIndex n0 = 0; n0 < w.padded_out; n0 += 16) {
+      std::int32_t acc[16] = {};
+      for (int half = 0; half < 2; ++half) {
+        const std::int8_t* panel = w.weights + (n0 / 8 + half) * k4s * 32;
+        std::int32_t* s = acc + half * 8;
+        for (KIndex k = 0; k < k4s; ++k) {
+          const std::uint8_t* ak = ar + k * 4;
+          const std::int8_t* wk = panel + k * 32;
+          for (int j = 0; j < 8; ++j)
+            s[j] += int(ak[0]) * wk[j * 4] + int(ak[1]) * wk[j * 4 + 1] +
+                    int(ak[2]) * wk[j * 4 + 2] + int(ak[3]) * wk[j * 4 + 3];
+        }
+      }
+      store_row(acc, w, n0, a_scale[m], y + m * y_stride);
+    }
+  }
+}
+#endif
+
+void round_bf16(const float* src, KIndex src_stride, KIndex rows, KIndex cols, float* dst,
+                KIndex dst_stride) {
+  for (KIndex r = 0; r < rows; ++r) {
+    const float* s = src + r * src_stride;
+    float* d = dst + r * dst_stride;
+    for (KIndex c = 0; c < cols; ++c) {
+      unsigned u;
+      __builtin_memcpy(&u, s + c, 4);
+      if ((u & 0x7fffffffu) > 0x7f800000u) {
+        u = (u | 0x00400000u) & 0xffff0000u;  // NaN: quiet, and stays NaN
+      } else {
+        u = (u + 0x7fffu + ((u >> 16) & 1u)) & 0xffff0000u;
+      }
+      __builtin_memcpy(d + c, &u, 4);
+    }
+  }
+}
+
+}  // namespace
+
+extern const detail::QuantKernels quant_table;
+const detail::QuantKernels quant_table = {BFA_KERNEL_ENUM, &quantize_rows, &gemm_int8,
+                                          &round_bf16};
+
+}  // namespace bfa::kernels::BFA_KERNEL_ISA

@@ -1,0 +1,4 @@
+// The reduced-precision head kernels for the baseline x86-64 set; flags in CMakeLists.txt (bfa_kernels).
+#define BFA_KERNEL_ISA baseline
+#define BFA_KERNEL_ENUM ::bfa::Isa::baseline
+#include "qgemm_impl.inc"

@@ -1,0 +1,323 @@
+#include "bfa/precision.hpp"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <cstdint>
+#include <cstring>
+#include <random>
+#include <vector>
+
+#include "bfa/detail/quant.hpp"
+#include "bfa/heads.hpp"
+#include "bfa/mlp.hpp"
+#include "bfa/pruner.hpp"
+
+// The reduced-precision heads (precision.hpp, detail/quant.hpp): the kernels against a
+// naive oracle of their formulas on random shapes, hand-worked cases, and what the
+// precision costs the Pruner in kept tokens. ctest runs this suite once per kernel set
+// (BFA_ISA), and every set must give the oracle's bits.
+
+namespace bfa {
+namespace {
+
+using detail::KIndex;
+
+float bf16_oracle(float x) {
+  if (std::isnan(x)) return x;
+  // Round to nearest even at 8 significant bits, by the definition: the two bf16
+  // neighbours and the distance to each (double holds both exactly).
+  std::uint32_t u;
+  std::memcpy(&u, &x, 4);
+  const std::uint32_t down_bits = u & 0xffff0000u;
+  float down, up;
+  std::memcpy(&down, &down_bits, 4);
+  const std::uint32_t up_bits = down_bits + 0x10000u;
+  std::memcpy(&up, &up_bits, 4);
+  const double dd = std::abs(double(x) - double(down)), du = std::abs(double(up) - double(x));
+  if (dd < du) return down;
+  if (du < dd) return up;
+  return (down_bits & 0x10000u) ? up : down;
+}
+
+std::vector<float> random_floats(std::mt19937_64& rng, std::size_t n, float lo, float hi) {
+  std::uniform_real_distribution<float> u(lo, hi);
+  std::vector<float> v(n);
+  for (float& x : v) x = u(rng);
+  return v;
+}
+
+// Weight quantisation by definition: per row, q = clamp(round-half-even(w·63/max|w|)).
+std::vector<int> quantize_oracle(const float* row, KIndex n, int levels, float* scale) {
+  float m = 0;
+  for (KIndex k = 0; k < n; ++k) m = std::max(m, std::abs(row[k]));
+  *scale = m > 0 ? m / float(levels) : 0.0f;
+  const float inv = m > 0 ? float(levels) / m : 0.0f;
+  std::vector<int> q(static_cast<std::size_t>(n));
+  for (KIndex k = 0; k < n; ++k) {
+    const float t = std::min(std::max(row[k] * inv, -float(levels)), float(levels));
+    q[std::size_t(k)] = int(std::nearbyint(t));
+  }
+  return q;
+}
+
+struct Int8Layer {
+  KIndex out, in;
+  std::vector<std::int8_t, Eigen::aligned_allocator<std::int8_t>> w;
+  std::vector<std::int32_t> comp;
+  std::vector<float> scale;
+  detail::PackedInt8 packed;
+  Int8Layer(const std::vector<float>& weights, KIndex o, KIndex i)
+      : out(o),
+        in(i),
+        w(std::size_t(detail::packed_int8_bytes(o, i))),
+        comp(std::size_t((o + 15) / 16 * 16)),
+        scale(comp.size()) {
+    packed = detail::pack_int8(weights.data(), o, i, w.data(), comp.data(), scale.data());
+  }
+};
+
+TEST(Precision, ParsesAndNamesTheThreePrecisions) {
+  for (HeadPrecision p : {HeadPrecision::fp32, HeadPrecision::bf16, HeadPrecision::int8})
+    EXPECT_EQ(parse_head_precision(to_string(p)), p);
+  try {
+    parse_head_precision("fp16");
+    FAIL() << "fp16 was accepted";
+  } catch (const InvalidArgument& e) {
+    EXPECT_NE(std::string(e.what()).find("'fp16'"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("int8"), std::string::npos) << e.what();
+  }
+}
+
+TEST(Precision, Bf16RoundingHandWorked) {
+  auto bits = [](std::uint32_t u) {
+    float f;
+    std::memcpy(&f, &u, 4);
+    return f;
+  };
+  auto round = [](float x) {
+    float y;
+    detail::quant_kernels().round_bf16(&x, 1, 1, 1, &y, 1);
+    return y;
+  };
+  EXPECT_EQ(round(1.0f), 1.0f);
+  EXPECT_EQ(round(bits(0x3f808000u)), 1.0f);            // 1 + 2^-8: a tie, to even (down)
+  EXPECT_EQ(round(bits(0x3f818000u)), bits(0x3f820000u));  // a tie with an odd last bit: up
+  EXPECT_EQ(round(bits(0x3f808001u)), bits(0x3f810000u));  // just above the tie: up
+  EXPECT_EQ(round(-3.0f), -3.0f);
+  EXPECT_TRUE(std::isnan(round(std::nanf(""))));
+  EXPECT_EQ(round(bits(0x7f7fffffu)), std::numeric_limits<float>::infinity());  // FLT_MAX
+}
+
+TEST(Precision, Bf16RoundingAgreesWithTheDefinition) {
+  std::mt19937_64 rng(3);
+  for (int trial = 0; trial < 20; ++trial) {
+    const KIndex rows = 1 + KIndex(rng() % 9), cols = 1 + KIndex(rng() % 70), stride = cols + 3;
+    std::vector<float> src = random_floats(rng, std::size_t(rows * stride), -50, 50);
+    for (std::size_t i = 0; i < src.size(); i += 7) src[i] *= 1e-30f;  // small and subnormal
+    std::vector<float> dst(std::size_t(rows * cols), -1);
+    detail::quant_kernels().round_bf16(src.data(), stride, rows, cols, dst.data(), cols);
+    for (KIndex r = 0; r < rows; ++r)
+      for (KIndex c = 0; c < cols; ++c)
+        ASSERT_EQ(dst[std::size_t(r * cols + c)], bf16_oracle(src[std::size_t(r * stride + c)]))
+            << "trial " << trial << " at " << r << ", " << c;
+  }
+}
+
+TEST(Precision, Int8HandWorked) {
+  // w = [1, -2, 0.5]: max 2, q = round([31.5, -63, 15.75]) = [32 (half to even), -63, 16].
+  // x = [1, 2, -4]: max 4, q = round([31.75, 63.5, -127]) = [32, 64 (half to even), -127].
+  // Σ q_x·q_w = 1024 − 4032 − 2032 = −5040; y = bias + (−5040·(2/63))·(4/127) ≈ −5.04
+  // (the exact product is 1 − 4 − 2 = −5).
+  const std::vector<float> w{1.0f, -2.0f, 0.5f};
+  Int8Layer layer(w, 1, 3);
+  EXPECT_EQ(layer.w[0], 32);
+  EXPECT_EQ(layer.w[1], -63);
+  EXPECT_EQ(layer.w[2], 16);
+  EXPECT_EQ(layer.w[3], 0);  // depth padding
+  EXPECT_EQ(layer.comp[0], 128 * (32 - 63 + 16));
+  const float x[3] = {1.0f, 2.0f, -4.0f};
+  std::uint8_t a[4];
+  float as = 0;
+  const auto& k = detail::quant_kernels();
+  k.quantize_rows(x, 3, 1, 3, 4, a, &as);
+  EXPECT_EQ(a[0], 128 + 32);
+  EXPECT_EQ(a[1], 128 + 64);
+  EXPECT_EQ(a[2], 128 - 127);
+  EXPECT_EQ(a[3], 128);
+  EXPECT_EQ(as, 4.0f / 127.0f);
+  float y = 0.25f;
+  k.gemm_int8(a, 1, &as, layer.packed, &y, 1);
+  EXPECT_EQ(y, 0.25f + (-5040.0f * (2.0f / 63.0f)) * (4.0f / 127.0f));
+  EXPECT_NEAR(y, 0.25f - 5.0f, 0.05f);
+}
+
+TEST(Precision, Int8ZeroRowsAndPeaks) {
+  // A zero activation row has scale 0 and contributes nothing; a zero weight row too.
+  const std::vector<float> w{0, 0, 0, 0, 0, 3, -3, 1};
+  Int8Layer layer(w, 2, 4);
+  EXPECT_EQ(layer.scale[0], 0.0f);
+  const float x[8] = {0, 0, 0, 0, -1, 0.5f, 0.25f, 1};
+  std::uint8_t a[8];
+  float as[2];
+  detail::quant_kernels().quantize_rows(x, 4, 2, 4, 4, a, as);
+  EXPECT_EQ(as[0], 0.0f);
+  for (int i = 0; i < 4; ++i) EXPECT_EQ(a[i], 128);
+  EXPECT_EQ(a[4], 1);    // −1 → −127
+  EXPECT_EQ(a[7], 255);  // +1 → 127
+  float y[4] = {1, 2, 3, 4};
+  detail::quant_kernels().gemm_int8(a, 2, as, layer.packed, y, 2);
+  EXPECT_EQ(y[0], 1.0f);
+  EXPECT_EQ(y[1], 2.0f);
+  EXPECT_EQ(y[2], 3.0f);
+  // Row 1 · w row 1: q_w = [0, 63, −63, 21], q_x = [−127, 64, 32, 127] (63.5 → 64).
+  const int sum = 63 * 64 - 63 * 32 + 21 * 127;
+  EXPECT_EQ(y[3], 4.0f + (float(sum) * (3.0f / 63.0f)) * (1.0f / 127.0f));
+}
+
+// The int8 GEMM against the formulas of detail/quant.hpp computed from scratch (no
+// offset, no packing), on random shapes with every kind of tail: the bits must agree.
+TEST(Precision, Int8GemmAgreesWithTheOracleBitForBit) {
+  std::mt19937_64 rng(11);
+  const auto& k = detail::quant_kernels();
+  for (int trial = 0; trial < 40; ++trial) {
+    const KIndex rows = 1 + KIndex(rng() % 140), in = 1 + KIndex(rng() % 300),
+                 out = 1 + KIndex(rng() % 70);
+    const KIndex x_stride = in + KIndex(rng() % 5), y_stride = out + KIndex(rng() % 4);
+    const std::vector<float> w = random_floats(rng, std::size_t(out * in), -1, 1);
+    std::vector<float> x = random_floats(rng, std::size_t(rows * x_stride), -3, 3);
+    if (trial % 5 == 0) x[std::size_t(rng() % x.size())] = 40.0f;  // an outlier
+    std::vector<float> y0 = random_floats(rng, std::size_t(rows * y_stride), -1, 1);
+    Int8Layer layer(w, out, in);
+    const KIndex pin = (in + 3) / 4 * 4;
+    std::vector<std::uint8_t> a(static_cast<std::size_t>(rows * pin));
+    std::vector<float> as(static_cast<std::size_t>(rows));
+    k.quantize_rows(x.data(), x_stride, rows, in, pin, a.data(), as.data());
+    std::vector<float> y = y0;
+    k.gemm_int8(a.data(), rows, as.data(), layer.packed, y.data(), y_stride);
+    std::vector<std::vector<int>> qw;
+    std::vector<float> sw(static_cast<std::size_t>(out));
+    for (KIndex n = 0; n < out; ++n)
+      qw.push_back(quantize_oracle(w.data() + n * in, in, 63, &sw[std::size_t(n)]));
+    for (KIndex m = 0; m < rows; ++m) {
+      float sx = 0;
+      const std::vector<int> qx = quantize_oracle(x.data() + m * x_stride, in, 127, &sx);
+      ASSERT_EQ(as[std::size_t(m)], sx);
+      for (KIndex c = 0; c < in; ++c)
+        ASSERT_EQ(int(a[std::size_t(m * pin + c)]), qx[std::size_t(c)] + 128);
+      for (KIndex n = 0; n < out; ++n) {
+        long long s = 0;
+        for (KIndex c = 0; c < in; ++c)
+          s += (long long)qx[std::size_t(c)] * qw[std::size_t(n)][std::size_t(c)];
+        const float r = float(s) * sw[std::size_t(n)];
+        const float want = y0[std::size_t(m * y_stride + n)] + r * sx;
+        ASSERT_EQ(y[std::size_t(m * y_stride + n)], want)
+            << "trial " << trial << " (" << rows << " x " << in << " -> " << out << ") at " << m
+            << ", " << n;
+      }
+      for (KIndex n = out; n < y_stride; ++n)  // the stride's gap is not written
+        ASSERT_EQ(y[std::size_t(m * y_stride + n)], y0[std::size_t(m * y_stride + n)]);
+    }
+  }
+}
+
+// The heads' forward pass in each precision: near the fp32 logits, and in bf16 equal to
+// the fp32 pass on bf16-rounded inputs and weights.
+TEST(Precision, MlpForwardInEachPrecision) {
+  std::mt19937_64 rng(5);
+  const auto mlp = Mlp<float>::random({70, 33, 1}, Activation::gelu, 9);
+  const Index rows = 50;
+  RowMatrixXf x(rows, 70);
+  for (Index i = 0; i < x.size(); ++i) x.data()[i] = random_floats(rng, 1, -1, 1)[0];
+  auto run = [&](const Mlp<float>& m, const RowMatrixXf& in, HeadPrecision p) {
+    auto ws = m.make_workspace(rows, p);
+    EXPECT_EQ(ws.precision(), p);
+    RowMatrixXf y(rows, 1);
+    m.forward(in, y, ws);
+    return y;
+  };
+  const RowMatrixXf ref = run(mlp, x, HeadPrecision::fp32);
+  const RowMatrixXf b = run(mlp, x, HeadPrecision::bf16);
+  const RowMatrixXf q = run(mlp, x, HeadPrecision::int8);
+  const float range = ref.maxCoeff() - ref.minCoeff();
+  EXPECT_GT(range, 0.1f);
+  EXPECT_LT((b - ref).cwiseAbs().maxCoeff(), 0.02f * range);
+  EXPECT_LT((q - ref).cwiseAbs().maxCoeff(), 0.05f * range);
+  EXPECT_GT((q - ref).cwiseAbs().maxCoeff(), 0.0f);  // it did run in int8
+  // bf16 = fp32 on rounded operands: the first layer's weights and inputs rounded.
+  auto rounded = mlp;
+  auto& w = rounded.layer(0).weight;
+  detail::quant_kernels().round_bf16(w.data(), w.cols(), w.rows(), w.cols(), w.data(), w.cols());
+  RowMatrixXf xr = x;
+  detail::quant_kernels().round_bf16(xr.data(), 70, rows, 70, xr.data(), 70);
+  const RowMatrixXf emulated = run(rounded, xr, HeadPrecision::fp32);
+  EXPECT_LT((b - emulated).cwiseAbs().maxCoeff(), 1e-5f * range);
+}
+
+TEST(Precision, DoubleHeadsRefuseReducedPrecision) {
+  const auto heads = Heads<double>::random(8, 2, 8, {4}, {4}, Activation::gelu, 1);
+  PrunerOptions o;
+  o.head_precision = HeadPrecision::int8;
+  try {
+    Pruner<double> p(heads, ViewLayout::uniform(2, 3, 3), o);
+    FAIL() << "Pruner<double> accepted int8";
+  } catch (const InvalidArgument& e) {
+    EXPECT_NE(std::string(e.what()).find("head_precision=int8"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("double"), std::string::npos) << e.what();
+  }
+  EXPECT_THROW(heads.intra.make_workspace(4, HeadPrecision::bf16), InvalidArgument);
+}
+
+// The accuracy cost's bound (docs/performance.md, "Reduced-precision heads") on seeded
+// observations at the pi0 shape: 3 views of 16x16, D = 1152, the benchmarks' heads.
+// Deterministic: the same kept tokens on every run, thread count and kernel set.
+TEST(Precision, KeptTokensStayWithinTheBoundAtPi0) {
+  const ViewLayout layout = ViewLayout::uniform(3, 16, 16);
+  const Index D = 1152;
+  const auto heads = Heads<float>::random(D, 3, D, {256}, {64}, Activation::gelu, 7);
+  PrunerOptions o;
+  o.selection.alpha = {0.3, 0.2, 0.2};
+  Pruner<float> fp32(heads, layout, o);
+  o.head_precision = HeadPrecision::bf16;
+  Pruner<float> bf16(heads, layout, o);
+  o.head_precision = HeadPrecision::int8;
+  Pruner<float> int8(heads, layout, o);
+  const Index K = fp32.output_size();
+  std::mt19937_64 rng(2024);
+  std::uniform_real_distribution<float> u(-1.0f, 1.0f);
+  RowMatrixXf t(layout.num_tokens(), D);
+  const int observations = 4;
+  Index diff_bf16 = 0, diff_int8 = 0;
+  auto differ = [K](const std::vector<Index>& a, const std::vector<Index>& b) {
+    Index same = 0;
+    for (std::size_t i = 0, j = 0; i < a.size() && j < b.size();) {
+      if (a[i] == b[j]) {
+        ++same, ++i, ++j;
+      } else if (a[i] < b[j]) {
+        ++i;
+      } else {
+        ++j;
+      }
+    }
+    return K - same;
+  };
+  for (int obs = 0; obs < observations; ++obs) {
+    for (Index i = 0; i < t.size(); ++i) t.data()[i] = u(rng);
+    const std::vector<Index> ref = fp32.select(token_map(t)).kept;
+    ASSERT_EQ(Index(ref.size()), K);
+    diff_bf16 += differ(ref, bf16.select(token_map(t)).kept);
+    diff_int8 += differ(ref, int8.select(token_map(t)).kept);
+  }
+  // The targets: bf16 mean ≤ 1, int8 mean ≤ 3 differing tokens of K per observation.
+  EXPECT_LE(diff_bf16, 1 * observations) << "K = " << K;
+  EXPECT_LE(diff_int8, 3 * observations) << "K = " << K;
+  // The selections ran in reduced precision: the scores differ from fp32's.
+  const VectorX<float> s32 = Eigen::Map<const VectorX<float>>(fp32.select(token_map(t)).intra.data(),
+                                                  layout.num_tokens());
+  const VectorX<float> s8 = Eigen::Map<const VectorX<float>>(int8.select(token_map(t)).intra.data(),
+                                                 layout.num_tokens());
+  EXPECT_GT((s32 - s8).cwiseAbs().maxCoeff(), 0.0f);
+}
+
+}  // namespace
+}  // namespace bfa
