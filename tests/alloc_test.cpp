@@ -49,8 +49,9 @@ TEST(Allocations, PruneDoesNotAllocateAfterConfiguration) {
 
 TEST(Allocations, ReducedPrecisionPruneDoesNotAllocate) {
   // bf16 and int8 heads (their converted weights and scratch are made at configuration),
-  // single observations and a batch on two threads, float and bfloat16 tokens.
-  const ViewLayout layout = ViewLayout::uniform(3, 16, 16);
+  // single observations and a batch on two threads, float and bfloat16 tokens. A smaller
+  // grid than above (the baseline set's int8 code is plain integer code), D as at pi0.
+  const ViewLayout layout = ViewLayout::uniform(3, 8, 8);
   const Index D = 1152, B = 2;
   const auto heads = Heads<float>::random(D, 3, D, {256}, {64}, Activation::gelu, 3);
   RowMatrixXf tokens = RowMatrixXf::Random(B * layout.num_tokens(), D);
