@@ -2,6 +2,7 @@
 // one line on stderr and exit 2 for usage errors, 1 for everything else.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <filesystem>
 #include <nlohmann/json.hpp>
 #include <random>
@@ -36,6 +37,32 @@ TEST(Cli, PruneKeepsWhatThePyTorchReferenceKeeps) {
     EXPECT_EQ(j["intra"][1].size(), 15u);
     EXPECT_EQ(j["replaced_nonfinite"].get<int>(), 0);
   }
+}
+
+TEST(Cli, PruneInReducedHeadPrecision) {
+  // --precision bf16 / int8: the float pruner with reduced-precision head GEMMs; the
+  // fixture's kept tokens stay within the documented bound of the fp32 (double) prune's,
+  // and an unknown precision is a usage error.
+  const std::string args = " --weights " + fixture("heads_gelu.safetensors") + " --tokens " +
+                           fixture("tokens_gelu.safetensors");
+  const CliRun ref = bfa_cli("prune" + args);
+  ASSERT_EQ(ref.status, 0) << ref.err;
+  const auto want = nlohmann::json::parse(ref.out)["kept"].get<std::vector<Index>>();
+  EXPECT_FALSE(nlohmann::json::parse(ref.out).contains("head_precision"));
+  for (const char* p : {"bf16", "int8"}) {
+    const CliRun r = bfa_cli(std::string("prune --precision ") + p + args);
+    ASSERT_EQ(r.status, 0) << r.err;
+    const auto j = nlohmann::json::parse(r.out);
+    EXPECT_EQ(j["head_precision"].get<std::string>(), p);
+    const auto got = j["kept"].get<std::vector<Index>>();
+    ASSERT_EQ(got.size(), want.size());
+    std::size_t same = 0;
+    for (Index g : got) same += std::count(want.begin(), want.end(), g);
+    EXPECT_GE(same + 3, want.size()) << p;
+  }
+  const CliRun bad = bfa_cli("prune --precision fp16" + args);
+  EXPECT_EQ(bad.status, 2);
+  EXPECT_NE(bad.err.find("fp16"), std::string::npos) << bad.err;
 }
 
 TEST(Cli, SelectAgreesWithTheOracleIncludingTiesWithoutSaw) {

@@ -262,3 +262,22 @@ def test_every_dtype_and_stride_agrees_with_the_spec_reference(setup):
             xs = x.float().numpy() if isinstance(x, torch.Tensor) else x
             ps = pruned.float().numpy() if isinstance(pruned, torch.Tensor) else pruned
             np.testing.assert_array_equal(ps, xs[kept])
+
+
+def test_head_precision_is_a_keyword_of_its_own(setup):
+    # head_precision (the heads' GEMM arithmetic) next to precision (the scalar type).
+    layout, heads, tokens = setup
+    ref = bfa.Pruner(heads, layout)
+    assert ref.head_precision == "fp32"
+    _, want = ref.prune(tokens)
+    for hp in ["bf16", "int8"]:
+        p = bfa.Pruner(heads, layout, head_precision=hp)
+        assert p.head_precision == hp and p.precision == "float32"
+        _, sel = p.prune(tokens)
+        assert len(sel.kept) == len(want.kept)
+        assert len(set(sel.kept) & set(want.kept)) >= len(want.kept) - 3
+        assert np.max(np.abs(np.asarray(sel.intra) - np.asarray(want.intra))) < 0.05
+    _raises(ValueError, lambda: bfa.Pruner(heads, layout, head_precision="fp16"),
+            "head_precision", "fp16")
+    _raises(ValueError, lambda: bfa.Pruner(heads, layout, precision="float64",
+                                           head_precision="int8"), "float64", "int8")
