@@ -90,37 +90,47 @@ Index cell_end(Index i, Index in, Index out) {
   return ((i + 1) * in + out - 1) / out;
 }
 
-struct Counts {
-  double relevant = 0, relevant_kept = 0, kept = 0, kept_important = 0, outputs = 0;
-  double focused = 0, focused_kept = 0;  // relevant tokens of cameras that matter
-};
-
-// Relevant tokens of the views that matter in this frame: Σ_g patch[g]·view[v(g)].
-void count_relevant(const ViewLayout& layout, const Frame& fr, Counts& c) {
+// Relevant tokens, and those of the views that matter in this frame: Σ_g y_g·w_v(g).
+void count_relevant(const ViewLayout& layout, const float* patch, const float* view,
+                    SelectionCounts& c) {
   for (Index g = 0; g < layout.num_tokens(); ++g) {
-    const double y = fr.patch_labels[std::size_t(g)];
+    const double y = patch[g];
     c.relevant += y;
-    c.focused += y * fr.view_labels[std::size_t(layout.view_of(g))];
+    c.focused += y * view[layout.view_of(g)];
   }
 }
 
-void score_indices(const ViewLayout& layout, const Frame& fr, const StrategyResult& r, Counts& c) {
-  count_relevant(layout, fr, c);
-  for (Index g : r.kept) {
-    const double y = fr.patch_labels[std::size_t(g)];
-    const double w = fr.view_labels[std::size_t(layout.view_of(g))];
-    c.relevant_kept += y;
-    c.focused_kept += y * w;
-    c.kept_important += w;
+}  // namespace
+
+void SelectionCounts::add_kept(const ViewLayout& layout, const std::vector<Index>& kept_indices,
+                               const float* patch, const float* view) {
+  const Index n = layout.num_tokens();
+  for (const Index g : kept_indices)
+    BFA_CHECK(g >= 0 && g < n, "kept index ", g, " is outside [0, N) with N=", n);
+  count_relevant(layout, patch, view, *this);
+  for (const Index g : kept_indices) {
+    const double y = patch[g];
+    const double w = view[layout.view_of(g)];
+    relevant_kept += y;
+    focused_kept += y * w;
+    kept_important += w;
   }
-  c.kept += double(r.kept.size());
-  c.outputs += double(r.kept.size());
+  kept += double(kept_indices.size());
+  outputs += double(kept_indices.size());
+  ++frames;
 }
 
 // For pooled rows a relevant token counts in proportion to the share of its cell it
 // fills: full credit only at full resolution (docs/strategies.md).
-void score_pooled(const ViewLayout& layout, const Frame& fr, const StrategyResult& r, Counts& c) {
-  count_relevant(layout, fr, c);
+void SelectionCounts::add(const ViewLayout& layout, const StrategyResult& r, const float* patch,
+                          const float* view) {
+  if (r.kind != OutputKind::pooled_rows) {
+    add_kept(layout, r.kept, patch, view);
+    return;
+  }
+  BFA_CHECK(Index(r.pooled_grids.size()) == layout.num_views(), "pooled output has ",
+            r.pooled_grids.size(), " grids but the layout has V=", layout.num_views(), " views");
+  count_relevant(layout, patch, view, *this);
   for (Index v = 0; v < layout.num_views(); ++v) {
     const Grid in = layout.grid(v), out = r.pooled_grids[std::size_t(v)];
     for (Index i = 0; i < out.rows; ++i)
@@ -129,19 +139,18 @@ void score_pooled(const ViewLayout& layout, const Frame& fr, const StrategyResul
         for (Index y = cell_begin(i, in.rows, out.rows); y < cell_end(i, in.rows, out.rows); ++y)
           for (Index x = cell_begin(j, in.cols, out.cols); x < cell_end(j, in.cols, out.cols);
                ++x) {
-            rel += fr.patch_labels[std::size_t(layout.global(v, y, x))];
+            rel += patch[layout.global(v, y, x)];
             size += 1;
           }
-        c.relevant_kept += rel / size;
-        c.focused_kept += rel / size * fr.view_labels[std::size_t(v)];
-        c.kept_important += fr.view_labels[std::size_t(v)];
-        c.kept += 1;
+        relevant_kept += rel / size;
+        focused_kept += rel / size * view[v];
+        kept_important += view[v];
+        kept += 1;
       }
   }
-  c.outputs += double(r.pooled.rows());
+  outputs += double(r.pooled.rows());
+  ++frames;
 }
-
-}  // namespace
 
 QualityReport run_quality(const QualityOptions& o,
                           const std::function<void(const std::string&)>& progress) {
@@ -255,7 +264,7 @@ QualityReport run_quality(const QualityOptions& o,
   for (const std::string& name : names) {
     auto s = make_strategy(name, layout, sopt);
     StrategyResult r = s->make_result();
-    Counts c;
+    SelectionCounts c;
     std::vector<double> times;
     for (std::size_t i = 0; i < frames.size(); ++i) {
       const Frame& f = *frames[i];
@@ -274,18 +283,15 @@ QualityReport run_quality(const QualityOptions& o,
         s->run(in, r);
         times.push_back(micros(Clock::now() - t0));
       }
-      if (r.kind == OutputKind::pooled_rows)
-        score_pooled(layout, f, r, c);
-      else
-        score_indices(layout, f, r, c);
+      c.add(layout, r, f.patch_labels.data(), f.view_labels.data());
     }
     QualityRow row;
     row.strategy = name;
     row.label = paper_label(name);
-    row.recall = c.relevant > 0 ? c.relevant_kept / c.relevant : 1.0;
-    row.camera_share = c.kept > 0 ? c.kept_important / c.kept : 0.0;
-    row.focused_recall = c.focused > 0 ? c.focused_kept / c.focused : 1.0;
-    row.mean_k = c.outputs / double(frames.size());
+    row.recall = c.recall();
+    row.camera_share = c.camera_share();
+    row.focused_recall = c.focused_recall();
+    row.mean_k = c.mean_k();
     row.adaptive = s->adaptive_size();
     row.pooled = s->output_kind() == OutputKind::pooled_rows;
     row.p50_us = percentile(times, 0.5);

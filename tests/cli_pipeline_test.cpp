@@ -737,10 +737,250 @@ TEST(CliPipelineErrors, OutputsAreCheckedBeforeTheWorkAndDivergedHeadsAreNotWrit
   std::remove(odd.c_str());
 }
 
+// ---------------------------------------------------------------------------------------
+// eval (docs/cli.md "Scoring a selection against your labels")
+
+// Two views of 1x2 (N = 4, V = 2), one episode of two frames, worked by hand:
+//   frame 0: patch labels y = [1 0 | 1 1], view labels w = [1 0]
+//   frame 1: patch labels y = [0 1 | 0 0], view labels w = [1 1]
+struct HandLabels {
+  ViewLayout layout{{1, 2}, {1, 2}};
+  std::string path = tmp("eval_hand_labels.safetensors");
+  HandLabels() {
+    EpisodeLabels e;
+    e.episode = 4;
+    e.patch = RowMatrixX<float>(2, 4);
+    e.patch << 1, 0, 1, 1, 0, 1, 0, 0;
+    e.view = RowMatrixX<float>(2, 2);
+    e.view << 1, 0, 1, 1;
+    write_labels(path, layout, {e});
+  }
+};
+
+void write_kept(const std::string& path, const std::vector<std::int64_t>& kept,
+                const std::string& grids = "", io::Dtype dtype = io::Dtype::I64) {
+  io::SafetensorsWriter w;
+  if (dtype == io::Dtype::I64) {
+    w.add_indices("kept", kept.data(), {std::int64_t(kept.size())});
+  } else {
+    const std::vector<double> d(kept.begin(), kept.end());
+    w.add_matrix("kept", d.data(), {std::int64_t(d.size())}, dtype);
+  }
+  if (!grids.empty()) w.set_metadata("grids", grids);
+  w.write(path);
+}
+
+TEST(CliEval, ScoresAKeptFileByHand) {
+  const HandLabels h;
+  // Frame 0 keeps {0, 2}: recall (1 + 1) / 3; camera share (w0 + w1) / 2 = 1/2; focused
+  // recall y0·w0 + y2·w1 = 1 over Σ y·w = 1 (only token 0 is relevant in a camera that
+  // matters) = 1.
+  const std::string csv = tmp("eval_hand_kept.csv");
+  write_text(csv, "index,view,row,col,score\n0,0,0,0,0.9\n2,1,0,0,\n");
+  nlohmann::json j = run_json("eval --labels " + h.path + " --kept " + csv + " --frame 0");
+  EXPECT_DOUBLE_EQ(j.at("recall").get<double>(), 2.0 / 3.0);
+  EXPECT_DOUBLE_EQ(j.at("camera_share").get<double>(), 0.5);
+  EXPECT_DOUBLE_EQ(j.at("focused_recall").get<double>(), 1.0);
+  EXPECT_EQ(j.at("K").get<double>(), 2.0);
+  EXPECT_EQ(j.at("frames"), 1);
+  EXPECT_EQ(j.at("episode"), 4);
+  EXPECT_EQ(j.at("relevant").get<double>(), 3.0);
+  EXPECT_EQ(j.at("focused").get<double>(), 1.0);
+  // The same selection as an I64 file, and as an F64 file of older prune --output.
+  const std::string i64 = tmp("eval_hand_kept.safetensors");
+  write_kept(i64, {0, 2}, "1x2,1x2");
+  EXPECT_EQ(run_json("eval --labels " + h.path + " --kept " + i64 + " --frame 0").at("recall"),
+            j.at("recall"));
+  const std::string f64 = tmp("eval_hand_kept_f64.safetensors");
+  write_kept(f64, {0, 2}, "", io::Dtype::F64);
+  EXPECT_EQ(run_json("eval --labels " + h.path + " --kept " + f64 + " --frame 0 --episode 4")
+                .at("focused_recall"),
+            j.at("focused_recall"));
+  // Frame 1 keeps {3}: nothing relevant kept (recall 0 of 1), the camera matters (share
+  // 1), focused recall 0 of y1·w0 = 1.
+  write_kept(i64, {3});
+  j = run_json("eval --labels " + h.path + " --kept " + i64 + " --frame 1");
+  EXPECT_DOUBLE_EQ(j.at("recall").get<double>(), 0.0);
+  EXPECT_DOUBLE_EQ(j.at("camera_share").get<double>(), 1.0);
+  EXPECT_DOUBLE_EQ(j.at("focused_recall").get<double>(), 0.0);
+  // Text: a few lines for people.
+  const CliRun t = bfa_cli("eval --labels " + h.path + " --kept " + csv + " --frame 0 --format text");
+  ASSERT_EQ(t.status, 0) << t.err;
+  EXPECT_EQ(std::count(t.out.begin(), t.out.end(), '\n'), 5) << t.out;
+  EXPECT_NE(t.out.find("recall          0.6667  (2.0 of 3.0 task-relevant tokens kept)"),
+            std::string::npos)
+      << t.out;
+  EXPECT_NE(t.out.find("camera share    0.5000"), std::string::npos) << t.out;
+  EXPECT_NE(t.out.find("focused recall  1.0000"), std::string::npos) << t.out;
+}
+
+TEST(CliEval, RefusesBadInputNamingTheOptionOrTheFile) {
+  const HandLabels h;
+  const std::string kept = tmp("eval_bad_kept.safetensors");
+  write_kept(kept, {0, 2});
+  const std::string base = "eval --labels " + h.path + " --kept " + kept;
+  // Usage errors (exit 2) name the option and the value.
+  expect_one_line_error(bfa_cli(base), 2, "--frame is needed: episode 4");
+  expect_one_line_error(bfa_cli(base + " --frame 2"), 2, "--frame 2 is not a frame of episode 4");
+  expect_one_line_error(bfa_cli(base + " --frame 0 --episode 3"), 2,
+                        "--episode 3: " + h.path + " has no episode 3");
+  expect_one_line_error(bfa_cli(base + " --frame -1"), 2, "--frame");
+  expect_one_line_error(bfa_cli(base + " --frame 0 --strategy flat"), 2, "--strategy configures");
+  expect_one_line_error(bfa_cli(base + " --frame 0 --format yaml"), 2, "yaml");
+  expect_one_line_error(bfa_cli("eval --labels " + h.path), 2, "needs --kept FILE");
+  expect_one_line_error(bfa_cli("eval --labels " + h.path + " --features " + kept), 2,
+                        "--weights");
+  expect_one_line_error(bfa_cli(base + " --frame 0 --features " + kept), 2, "--features");
+  // The file is at fault (exit 1): named, with the value.
+  write_kept(kept, {0, 4});
+  expect_one_line_error(bfa_cli(base + " --frame 0"), 1,
+                        kept + ": kept index 4 (entry 1) is outside [0, N) with N=4");
+  write_kept(kept, {2, 2});
+  expect_one_line_error(bfa_cli(base + " --frame 0"), 1, "kept index 2 appears twice");
+  write_kept(kept, {0}, "2x2");
+  expect_one_line_error(bfa_cli(base + " --frame 0"), 1,
+                        "was written for grids 2x2 but " + h.path + " has grids 1x2,1x2");
+  const std::string csv = tmp("eval_bad_kept.csv");
+  write_text(csv, "index,view,row,col,score\n2,0,0,2,\n");
+  expect_one_line_error(bfa_cli("eval --labels " + h.path + " --kept " + csv + " --frame 0"), 1,
+                        "index 2 is view 1 row 0 col 0");
+  write_text(csv, "g,v\n1,0\n");
+  expect_one_line_error(bfa_cli("eval --labels " + h.path + " --kept " + csv + " --frame 0"), 1,
+                        "starts with the header 'index,view,row,col,score'");
+  write_text(csv, "index,view,row,col,score\n1,0,zero,1\n");
+  expect_one_line_error(bfa_cli("eval --labels " + h.path + " --kept " + csv + " --frame 0"), 1,
+                        "line 2 '1,0,zero,1' is not index,view,row,col,score");
+}
+
+// A strategy over every labelled frame: the heads score the features, the strategy keeps,
+// and the metrics equal sums taken here over the kept indices of the library's pruner.
+TEST(CliEval, ScoresAStrategyOnEveryLabelledFrame) {
+  const ViewLayout layout = ViewLayout::uniform(3, 4, 4);
+  const std::vector<EpisodeLabels> labels = make_task_labels(layout, 4, 6, 21);
+  const Features features = make_features(layout, labels, 16, 22);
+  const std::string lp = tmp("eval_strat_labels.safetensors");
+  const std::string fp = tmp("eval_strat_features.safetensors");
+  const std::string hp = tmp("eval_strat_heads.safetensors");
+  write_labels(lp, layout, labels);
+  write_features(fp, layout, features);
+  io::save_heads(hp, Heads<float>::random(16, 3, 16, {8}, {8}, Activation::gelu, 3));
+  const nlohmann::json j = run_json("eval --labels " + lp + " --features " + fp + " --weights " +
+                                    hp + " --episodes 1,3 --beta 0.5");
+  EXPECT_EQ(j.at("episodes"), nlohmann::json({1, 3}));
+  EXPECT_EQ(j.at("frames"), 12);
+  EXPECT_EQ(j.at("strategy"), "bfapp");
+  // The oracle: the library's pruner, the sums by hand.
+  PrunerOptions o;
+  o.selection.beta = 0.5;
+  Pruner<float> pruner(io::load_heads<float>(hp), layout, o);
+  double rel = 0, rel_kept = 0, kept = 0, kept_w = 0, foc = 0, foc_kept = 0;
+  for (const Index e : {1, 3})
+    for (Index f = 0; f < 6; ++f) {
+      const RowMatrixX<float> obs = features.tokens.at(e).middleRows(f * 48, 48);
+      const auto& s = pruner.select(token_map(obs));
+      const EpisodeLabels& l = labels[std::size_t(e)];
+      for (Index g = 0; g < 48; ++g) {
+        rel += l.patch(f, g);
+        foc += l.patch(f, g) * l.view(f, layout.view_of(g));
+      }
+      for (const Index g : s.kept) {
+        rel_kept += l.patch(f, g);
+        foc_kept += l.patch(f, g) * l.view(f, layout.view_of(g));
+        kept_w += l.view(f, layout.view_of(g));
+        kept += 1;
+      }
+    }
+  EXPECT_DOUBLE_EQ(j.at("recall").get<double>(), rel_kept / rel);
+  EXPECT_DOUBLE_EQ(j.at("camera_share").get<double>(), kept_w / kept);
+  EXPECT_DOUBLE_EQ(j.at("focused_recall").get<double>(), foc_kept / foc);
+  EXPECT_DOUBLE_EQ(j.at("K").get<double>(), kept / 12);
+  // Another strategy, and one that cannot run on features.
+  const nlohmann::json r = run_json("eval --labels " + lp + " --features " + fp + " --weights " +
+                                    hp + " --strategy random --seed 4");
+  EXPECT_EQ(r.at("frames"), 24);
+  EXPECT_EQ(r.at("strategy"), "random");
+  expect_one_line_error(bfa_cli("eval --labels " + lp + " --features " + fp + " --weights " + hp +
+                                " --strategy topk_external"),
+                        2, "--strategy topk_external ranks external scores");
+  expect_one_line_error(bfa_cli("eval --labels " + lp + " --features " + fp + " --weights " + hp +
+                                " --episodes 9"),
+                        2, "--episodes names episode 9");
+  expect_one_line_error(bfa_cli("eval --labels " + lp + " --features " + fp + " --weights " + hp +
+                                " --beta 2"),
+                        2, "--beta 2 is outside [0, 1)");
+}
+
+// ---------------------------------------------------------------------------------------
+// train: progress times, early stopping (docs/cli.md "Training progress and early stopping")
+
+TEST(CliTrain, EarlyStoppingKeepsTheBestEpochOnlyWhenAsked) {
+  const ViewLayout layout = ViewLayout::uniform(3, 4, 4);
+  const std::vector<EpisodeLabels> labels = make_task_labels(layout, 4, 6, 31);
+  const std::string lp = tmp("stop_labels.safetensors");
+  const std::string fp = tmp("stop_features.safetensors");
+  write_labels(lp, layout, labels);
+  write_features(fp, layout, make_features(layout, labels, 8, 32));
+  const std::string common = "train --features " + fp + " --labels " + lp +
+                             " --hidden 4 --inter-hidden 4 --batch 8 --lr 1e-2 --seed 3";
+  const auto bytes_of = [](const std::string& p) {
+    std::ifstream in(p, std::ios::binary);
+    return std::string(std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>());
+  };
+  // Without the flags: every epoch, no new JSON keys; the progress lines carry the times.
+  const std::string h4 = tmp("stop_h4.safetensors");
+  CliRun run;
+  nlohmann::json j = run_json(common + " --epochs 4 --output " + h4, &run);
+  EXPECT_FALSE(j.contains("best_epoch"));
+  EXPECT_FALSE(j.contains("stopped_early"));
+  EXPECT_EQ(std::count(run.err.begin(), run.err.end(), '\n'), 5) << run.err;
+  EXPECT_NE(run.err.find("epoch 1/4"), std::string::npos) << run.err;
+  EXPECT_NE(run.err.find(" left\n"), std::string::npos) << run.err;
+  EXPECT_NE(run.err.find("epoch 4/4"), std::string::npos) << run.err;
+
+  // min-delta above any loss: only epoch 1 improves; patience 2 stops after epoch 3.
+  const std::string stop = tmp("stop_patience.safetensors");
+  j = run_json(common + " --epochs 10 --patience 2 --min-delta 1e9 --output " + stop, &run);
+  EXPECT_EQ(j.at("epochs_run"), 3);
+  EXPECT_EQ(j.at("stopped_early"), true);
+  EXPECT_EQ(j.at("best_epoch"), 1);
+  EXPECT_EQ(j.at("weights_from_epoch"), 3);
+  EXPECT_EQ(j.at("epochs"), 10);
+  EXPECT_NE(run.err.find("stopped after epoch 3"), std::string::npos) << run.err;
+  EXPECT_EQ(run.err.find("epoch 4/10"), std::string::npos) << run.err;
+  // ... the weights are those of a plain 3-epoch run; with --keep-best of a 1-epoch run.
+  const std::string h3 = tmp("stop_h3.safetensors"), h1 = tmp("stop_h1.safetensors");
+  run_json(common + " --epochs 3 --output " + h3);
+  run_json(common + " --epochs 1 --output " + h1);
+  EXPECT_EQ(bytes_of(stop), bytes_of(h3));
+  const std::string best = tmp("stop_best.safetensors");
+  const nlohmann::json jb =
+      run_json(common + " --epochs 10 --patience 2 --min-delta 1e9 --keep-best --output " + best);
+  EXPECT_EQ(jb.at("weights_from_epoch"), 1);
+  EXPECT_EQ(bytes_of(best), bytes_of(h1));
+  const nlohmann::json j1 = run_json(common + " --epochs 1 --output " + h1);
+  EXPECT_EQ(jb.at("heldout"), j1.at("heldout"));  // the scores of the weights written
+  // --keep-best alone runs every epoch.
+  const nlohmann::json jk = run_json(common + " --epochs 4 --keep-best --output " + best);
+  EXPECT_EQ(jk.at("epochs_run"), 4);
+  EXPECT_EQ(jk.at("stopped_early"), false);
+
+  // Bad values: exit 2, naming the option and the value.
+  expect_one_line_error(bfa_cli(common + " --patience -1 --output " + best), 2, "--patience");
+  expect_one_line_error(bfa_cli(common + " --patience -1 --output " + best), 2, "-1");
+  expect_one_line_error(bfa_cli(common + " --min-delta -0.5 --output " + best), 2, "--min-delta");
+  expect_one_line_error(bfa_cli(common + " --min-delta nan --output " + best), 2, "nan");
+  expect_one_line_error(
+      bfa_cli(common + " --patience 2 --heldout-fraction 0 --output " + best), 2,
+      "--patience 2 judges epochs by the held-out loss, but no episode is held out");
+  expect_one_line_error(bfa_cli(common + " --keep-best --heldout-fraction 0 --output " + best), 2,
+                        "--keep-best judges epochs");
+}
+
 TEST(CliPipelineHelp, ListsTheNewCommands) {
   CliRun r = bfa_cli("--help");
   EXPECT_EQ(r.status, 0);
-  for (const char* c : {"annotate", "train", "viz"}) EXPECT_NE(r.out.find(c), std::string::npos);
+  for (const char* c : {"annotate", "train", "viz", "eval"})
+    EXPECT_NE(r.out.find(c), std::string::npos) << c;
   r = bfa_cli("viz --help");
   EXPECT_EQ(r.status, 0);
   for (const char* c : {"heatmap", "overlay", "select", "timeline"})

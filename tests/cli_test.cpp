@@ -4,7 +4,9 @@
 
 #include <filesystem>
 #include <nlohmann/json.hpp>
+#include <fstream>
 #include <random>
+#include <sstream>
 
 #include "bfa/io/tokens.hpp"
 #include "bfa/io/weights.hpp"
@@ -194,6 +196,181 @@ TEST(Cli, PruneRefusesAnOutputThatIsAnInputBeforeAnyWork) {
   EXPECT_NE(r.err.find("is the same file as the input"), std::string::npos) << r.err;
   EXPECT_EQ(std::filesystem::file_size(tokens), size_before);
   EXPECT_NO_THROW(io::load_tokens<float>(tokens));
+}
+
+// --- output formats and files (docs/cli.md "Output formats and files") ------------------
+
+// The kept indices as runs "a-b", as the text summary lists them (the oracle).
+std::string runs_of(const std::vector<Index>& kept) {
+  std::string out;
+  for (std::size_t i = 0; i < kept.size();) {
+    std::size_t j = i;
+    while (j + 1 < kept.size() && kept[j + 1] == kept[j] + 1) ++j;
+    out += (out.empty() ? "" : ",") + std::to_string(kept[i]);
+    if (j > i) out += "-" + std::to_string(kept[j]);
+    i = j + 1;
+  }
+  return out;
+}
+
+std::vector<std::string> lines_of(const std::string& text) {
+  std::vector<std::string> out;
+  std::istringstream in(text);
+  for (std::string l; std::getline(in, l);) out.push_back(l);
+  return out;
+}
+
+TEST(CliOutput, JsonIsTheDefaultAndTextIsAShortSummary) {
+  const std::string prune = "prune --weights " + fixture("heads_gelu.safetensors") +
+                            " --tokens " + fixture("tokens_gelu.safetensors");
+  const CliRun plain = bfa_cli(prune);
+  const CliRun json = bfa_cli(prune + " --format json");
+  ASSERT_EQ(plain.status, 0) << plain.err;
+  EXPECT_EQ(json.out, plain.out);  // byte for byte
+  const auto j = nlohmann::json::parse(plain.out);
+  const CliRun text = bfa_cli(prune + " --format text");
+  ASSERT_EQ(text.status, 0) << text.err;
+  EXPECT_TRUE(text.err.empty()) << text.err;
+  const auto lines = lines_of(text.out);
+  const std::size_t views = j["kept_per_view"].size();
+  ASSERT_EQ(lines.size(), views + 4) << text.out;
+  EXPECT_LT(text.out.size(), plain.out.size() / 4);
+  EXPECT_EQ(lines[0].rfind("K=" + std::to_string(j["K"].get<int>()) + " of N=", 0), 0u)
+      << lines[0];
+  EXPECT_NE(lines[0].find("strategy bfapp"), std::string::npos);
+  for (std::size_t v = 0; v < views; ++v) {
+    std::istringstream row(lines[2 + v]);
+    Index view = -1, kept = -1;
+    std::string grid;
+    double inter = -1;
+    row >> view >> grid >> kept >> inter;
+    EXPECT_EQ(view, Index(v));
+    EXPECT_EQ(kept, j["kept_per_view"][v].get<Index>()) << lines[2 + v];
+    EXPECT_NEAR(inter, j["inter"][v].get<double>(), 5e-5) << lines[2 + v];
+  }
+  EXPECT_EQ(lines[2 + views], "kept: " + runs_of(j["kept"].get<std::vector<Index>>()));
+  EXPECT_EQ(lines[3 + views], "non-finite scores replaced by 0: 0");
+  // A strategy: the same summary, with its name.
+  const CliRun flat = bfa_cli(prune + " --strategy flat --format text");
+  ASSERT_EQ(flat.status, 0) << flat.err;
+  EXPECT_NE(flat.out.find("strategy flat"), std::string::npos) << flat.out;
+  // A bad value: exit 2, naming the option and the value.
+  const CliRun bad = bfa_cli(prune + " --format xml");
+  EXPECT_EQ(bad.status, 2);
+  EXPECT_TRUE(bad.out.empty());
+  EXPECT_NE(bad.err.find("--format"), std::string::npos) << bad.err;
+  EXPECT_NE(bad.err.find("xml"), std::string::npos) << bad.err;
+}
+
+TEST(CliOutput, SelectAndPruneWriteKeptIndicesAsI64OrCsv) {
+  std::mt19937_64 rng(5);
+  const ViewLayout layout{{3, 4}, {2, 5}, {4, 4}};
+  const auto intra = oracle::uniform(rng, std::size_t(layout.num_tokens()));
+  const auto inter = oracle::uniform(rng, 3);
+  std::vector<float> fi(intra.begin(), intra.end()), fe(inter.begin(), inter.end());
+  const std::string scores = tmp("out_scores.safetensors");
+  io::save_scores(scores, layout, fi.data(), fe.data());
+  const std::string select = "select --scores " + scores + " --beta 0.4";
+  const CliRun plain = bfa_cli(select);
+  ASSERT_EQ(plain.status, 0) << plain.err;
+  const auto j = nlohmann::json::parse(plain.out);
+  const auto kept = j["kept"].get<std::vector<Index>>();
+  ASSERT_FALSE(kept.empty());
+
+  // Safetensors: kept and kept_per_view as I64; stdout as without --output.
+  const std::string st = tmp("out_kept.safetensors");
+  CliRun r = bfa_cli(select + " --output " + st);
+  ASSERT_EQ(r.status, 0) << r.err;
+  EXPECT_EQ(r.out, plain.out);
+  {
+    const io::SafetensorsFile f = io::SafetensorsFile::load(st);
+    EXPECT_EQ(f.at("kept").dtype, io::Dtype::I64);
+    EXPECT_EQ(f.at("kept_per_view").dtype, io::Dtype::I64);
+    const std::vector<std::int64_t> k = f.indices("kept");
+    EXPECT_EQ(std::vector<Index>(k.begin(), k.end()), kept);
+    const std::vector<std::int64_t> pv = f.indices("kept_per_view");
+    EXPECT_EQ(std::vector<Index>(pv.begin(), pv.end()),
+              j["kept_per_view"].get<std::vector<Index>>());
+    EXPECT_EQ(f.metadata().at("grids"), "3x4,2x5,4x4");
+    EXPECT_EQ(f.metadata().at("written_by"), "bfa select");
+  }
+
+  // CSV: one line per kept token; view/row/col are the index's; score is Ŝ exactly.
+  const std::string csv = tmp("out_kept.CSV");
+  r = bfa_cli(select + " --output " + csv);
+  ASSERT_EQ(r.status, 0) << r.err;
+  EXPECT_EQ(r.out, plain.out);
+  {
+    std::ifstream in(csv);
+    std::stringstream ss;
+    ss << in.rdbuf();
+    const auto lines = lines_of(ss.str());
+    ASSERT_EQ(lines.size(), kept.size() + 1);
+    EXPECT_EQ(lines[0], "index,view,row,col,score");
+    for (std::size_t i = 0; i < kept.size(); ++i) {
+      Index g = 0, v = 0, row = 0, col = 0;
+      char c1, c2, c3, c4;
+      std::istringstream l(lines[i + 1]);
+      l >> g >> c1 >> v >> c2 >> row >> c3 >> col >> c4;
+      std::string score;
+      std::getline(l, score);
+      EXPECT_EQ(g, kept[i]);
+      EXPECT_EQ(v, layout.view_of(g));
+      EXPECT_EQ(layout.global(v, row, col), g) << lines[i + 1];
+      EXPECT_EQ(std::strtod(score.c_str(), nullptr),
+                j["refined"][std::size_t(v)][std::size_t(g - layout.offset(v))].get<double>())
+          << lines[i + 1];
+    }
+  }
+
+  // prune --output: pruned rows and kept (I64, no longer F64); .csv: the indices only.
+  const std::string prune = "prune --weights " + fixture("heads_gelu.safetensors") +
+                            " --tokens " + fixture("tokens_gelu.safetensors");
+  const std::string pt = tmp("out_pruned.safetensors"), pc = tmp("out_pruned.csv");
+  r = bfa_cli(prune + " --output " + pt);
+  ASSERT_EQ(r.status, 0) << r.err;
+  const auto pj = nlohmann::json::parse(r.out);
+  {
+    const io::SafetensorsFile f = io::SafetensorsFile::load(pt);
+    EXPECT_EQ(f.at("kept").dtype, io::Dtype::I64);
+    const std::vector<std::int64_t> k = f.indices("kept");
+    EXPECT_EQ(std::vector<Index>(k.begin(), k.end()), pj["kept"].get<std::vector<Index>>());
+    EXPECT_EQ(f.at("pruned").shape[0], pj["K"].get<std::int64_t>());
+    EXPECT_EQ(f.metadata().at("written_by"), "bfa prune");
+  }
+  r = bfa_cli(prune + " --output " + pc + " --format text");
+  ASSERT_EQ(r.status, 0) << r.err;
+  EXPECT_NE(r.out.find("wrote " + pc), std::string::npos) << r.out;
+  {
+    std::ifstream in(pc);
+    std::string header;
+    std::getline(in, header);
+    EXPECT_EQ(header, "index,view,row,col,score");
+    Index n = 0;
+    for (std::string l; std::getline(in, l);) ++n;
+    EXPECT_EQ(n, pj["K"].get<Index>());
+  }
+  // A strategy's selection goes to the file too.
+  r = bfa_cli("select --scores " + scores + " --strategy flat --output " + st);
+  ASSERT_EQ(r.status, 0) << r.err;
+  const auto fk = io::SafetensorsFile::load(st).indices("kept");
+  EXPECT_EQ(std::vector<Index>(fk.begin(), fk.end()),
+            nlohmann::json::parse(r.out)["kept"].get<std::vector<Index>>());
+
+  // Bad --output values: checked before any work, named in the message (exit 1: the
+  // file system, not the command line, is at fault).
+  r = bfa_cli(select + " --output " + scores);
+  EXPECT_EQ(r.status, 1);
+  EXPECT_TRUE(r.out.empty());
+  EXPECT_NE(r.err.find("--output"), std::string::npos) << r.err;
+  EXPECT_NE(r.err.find("is the same file as the input"), std::string::npos) << r.err;
+  r = bfa_cli(select + " --output /nonexistent-dir/k.csv");
+  EXPECT_EQ(r.status, 1);
+  EXPECT_TRUE(r.out.empty());
+  EXPECT_NE(r.err.find("/nonexistent-dir/k.csv"), std::string::npos) << r.err;
+  r = bfa_cli(select + " --output");
+  EXPECT_EQ(r.status, 2);
+  EXPECT_NE(r.err.find("--output"), std::string::npos) << r.err;
 }
 
 // Text from a file is printed escaped and shortened by inspect, and error messages are

@@ -131,6 +131,8 @@ TEST(SafetensorsDtype, NamesAndSizes) {
   EXPECT_EQ(bfa::io::dtype_size(Dtype::BF16), 2u);
   EXPECT_EQ(bfa::io::dtype_size(Dtype::F32), 4u);
   EXPECT_EQ(bfa::io::dtype_size(Dtype::F64), 8u);
+  EXPECT_STREQ(bfa::io::dtype_name(Dtype::I64), "I64");
+  EXPECT_EQ(bfa::io::dtype_size(Dtype::I64), 8u);
 }
 
 // --- writer bytes -----------------------------------------------------------------------
@@ -274,6 +276,44 @@ TEST(SafetensorsRoundTripMisc, RawBytesMetadataZeroSizeAndScalar) {
   ASSERT_EQ(sm.rows(), 1);
   ASSERT_EQ(sm.cols(), 1);
   EXPECT_EQ(sm(0, 0), 3.25);
+}
+
+TEST(SafetensorsRoundTripMisc, IndicesAreStoredAsI64Exactly) {
+  // Beyond 2^53 a double cannot hold every integer; I64 keeps them exact.
+  const std::vector<std::int64_t> kept = {0, 7, 767, -1, (std::int64_t(1) << 53) + 1};
+  SafetensorsWriter w;
+  w.add_indices("kept", kept.data(), {5});
+  const auto f = SafetensorsFile::from_memory(w.to_bytes(), "kept.safetensors");
+  EXPECT_EQ(f.at("kept").dtype, Dtype::I64);
+  EXPECT_EQ(f.at("kept").end - f.at("kept").begin, 40u);
+  EXPECT_EQ(f.indices("kept"), kept);
+  // The float accessors convert I64 as well (exact up to 2^53).
+  EXPECT_EQ(f.matrix<double>("kept")(2, 0), 767.0);
+  EXPECT_EQ(f.view("kept").at(3), -1.0);
+  // The bytes are little-endian int64 as written.
+  const Bytes b = w.to_bytes();
+  const std::string header(b.begin() + 8, b.end() - 40);
+  EXPECT_NE(header.find("\"kept\":{\"dtype\":\"I64\",\"shape\":[5],\"data_offsets\":[0,40]}"),
+            std::string::npos)
+      << header;
+  // add_matrix stores floating-point dtypes only.
+  const double d[] = {1.0};
+  EXPECT_THROW(w.add_matrix("x", d, {1}, Dtype::I64), bfa::InvalidArgument);
+}
+
+TEST(SafetensorsRoundTripMisc, IndicesReadFromFloatFilesWhenIntegral) {
+  // Files written before I64 (bfa prune --output stored `kept` as F64).
+  const double old_kept[] = {3, 0, 12};
+  const double bad[] = {1, 2.5};
+  SafetensorsWriter w;
+  w.add_matrix("kept", old_kept, {3}, Dtype::F64);
+  w.add_matrix("bad", bad, {2}, Dtype::F32);
+  const auto f = SafetensorsFile::from_memory(w.to_bytes(), "old.safetensors");
+  EXPECT_EQ(f.indices("kept"), (std::vector<std::int64_t>{3, 0, 12}));
+  EXPECT_TRUE(throws_format_error([&] { f.indices("bad"); },
+                                  {"old.safetensors: tensor 'bad' (F32) holds 2.5 at element 1",
+                                   "not an index"}));
+  EXPECT_TRUE(throws_format_error([&] { f.indices("none"); }, {"old.safetensors", "'none'"}));
 }
 
 TEST(SafetensorsRoundTripMisc, ThroughAFile) {
@@ -570,7 +610,7 @@ const CorpusCase kCorpus[] = {
     {"huge-integer.safetensors", "entry 18446744073709551616 does not fit in 64 bits"},
     {"shape-entry-over-int64.safetensors", "shape entry 9223372036854775808 exceeds 2^63 - 1"},
     {"unknown-dtype.safetensors", "unknown dtype 'Q7'"},
-    {"unsupported-dtype.safetensors", "dtype I32 is not supported (F16, BF16, F32, F64 are)"},
+    {"unsupported-dtype.safetensors", "dtype I32 is not supported (F16, BF16, F32, F64, I64 are)"},
     {"three-offsets.safetensors", "must have exactly two entries [begin, end], found 3"},
     {"one-offset.safetensors", "must have exactly two entries [begin, end], found 1"},
     {"shape-overflow.safetensors",

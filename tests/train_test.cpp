@@ -635,6 +635,122 @@ TEST(Fit, ValidatesBeforeTraining) {
   EXPECT_TRUE(same_weights(heads, start));
 }
 
+// Early stopping, by hand: with min_delta far above any loss only epoch 1 improves, so
+// patience 2 stops after epoch 3 (epochs 2 and 3 did not improve), and keep_best puts
+// back the weights after epoch 1: those of a one-epoch fit from the same start.
+TEST(Fit, EarlyStoppingByHand) {
+  const Dataset<double> train = make_task(11, 24, false);
+  const Dataset<double> heldout = make_task(12, 8, false);
+  const Heads<double> start = Heads<double>::random(16, 3, 16, {6}, {6}, Activation::gelu, 3);
+  bfa::TrainOptions o = task_options();
+  o.epochs = 10;
+  o.patience = 2;
+  o.min_delta = 1e9;
+  Heads<double> stopped = start;
+  std::vector<Index> seen;
+  const auto h = bfa::fit(stopped, train, o, &heldout,
+                          [&](const bfa::EpochReport& r) { seen.push_back(r.epoch); });
+  ASSERT_EQ(h.size(), 3u);
+  EXPECT_EQ(seen, (std::vector<Index>{1, 2, 3}));
+  for (const auto& r : h) EXPECT_EQ(r.best_epoch, 1);
+  EXPECT_EQ(h[0].epochs_without_improvement, 0);
+  EXPECT_EQ(h[1].epochs_without_improvement, 1);
+  EXPECT_EQ(h[2].epochs_without_improvement, 2);
+  // Without keep_best the heads are the third epoch's: as a plain 3-epoch fit.
+  bfa::TrainOptions plain = task_options();
+  plain.epochs = 3;
+  Heads<double> three = start;
+  bfa::fit(three, train, plain, &heldout);
+  EXPECT_TRUE(same_weights(stopped, three));
+  // keep_best: the first epoch's weights.
+  o.keep_best = true;
+  Heads<double> best = start;
+  ASSERT_EQ(bfa::fit(best, train, o, &heldout).size(), 3u);
+  plain.epochs = 1;
+  Heads<double> one = start;
+  bfa::fit(one, train, plain, &heldout);
+  EXPECT_TRUE(same_weights(best, one));
+  EXPECT_FALSE(same_weights(best, three));
+}
+
+// Against an oracle on the reports of a full run: the best epoch is the earliest argmin
+// of the held-out loss so far, the stale count the epochs since, and patience P stops at
+// the first epoch that is P epochs past its best; the weights are those of a plain fit of
+// that many epochs, and keep_best gives those of a plain fit of best_epoch epochs.
+TEST(Fit, EarlyStoppingFollowsTheHeldOutLoss) {
+  const Dataset<double> train = make_task(13, 32, false);
+  const Dataset<double> heldout = make_task(14, 16, false);
+  const Heads<double> start = Heads<double>::random(16, 3, 16, {6}, {6}, Activation::gelu, 4);
+  bfa::TrainOptions o = task_options();
+  o.epochs = 12;
+  o.learning_rate = 5e-2;  // large enough for the held-out loss to go up now and then
+  Heads<double> full = start;
+  const auto all = bfa::fit(full, train, o, &heldout);
+  ASSERT_EQ(all.size(), 12u);
+  Index best = 0;
+  double best_loss = 0;
+  for (const auto& r : all) {
+    if (best == 0 || r.heldout->aux_loss < best_loss) best = r.epoch, best_loss = r.heldout->aux_loss;
+    EXPECT_EQ(r.best_epoch, best) << "epoch " << r.epoch;
+    EXPECT_EQ(r.epochs_without_improvement, r.epoch - best) << "epoch " << r.epoch;
+  }
+  for (const Index patience : {1, 2, 3}) {
+    Index stop = o.epochs;
+    for (const auto& r : all)
+      if (r.epochs_without_improvement >= patience) {
+        stop = r.epoch;
+        break;
+      }
+    bfa::TrainOptions p = o;
+    p.patience = patience;
+    Heads<double> h = start;
+    const auto hist = bfa::fit(h, train, p, &heldout);
+    ASSERT_EQ(Index(hist.size()), stop) << "patience " << patience;
+    bfa::TrainOptions plain = o;
+    plain.epochs = stop;
+    Heads<double> ref = start;
+    bfa::fit(ref, train, plain, &heldout);
+    EXPECT_TRUE(same_weights(h, ref)) << "patience " << patience;
+    p.keep_best = true;
+    Heads<double> kb = start;
+    bfa::fit(kb, train, p, &heldout);
+    plain.epochs = all[std::size_t(stop - 1)].best_epoch;
+    Heads<double> ref_best = start;
+    bfa::fit(ref_best, train, plain, &heldout);
+    EXPECT_TRUE(same_weights(kb, ref_best)) << "patience " << patience;
+  }
+  RecordProperty("best_epoch", std::to_string(best));
+}
+
+TEST(Fit, EarlyStoppingOptionsAreChecked) {
+  const Dataset<double> train = make_task(15, 4, false);
+  Heads<double> heads = Heads<double>::random(16, 3, 16, {6}, {6}, Activation::gelu, 9);
+  const Heads<double> start = heads;
+  const auto message = [&](const bfa::TrainOptions& o) {
+    try {
+      bfa::fit(heads, train, o);
+    } catch (const bfa::InvalidArgument& e) {
+      return std::string(e.what());
+    }
+    return std::string("no exception");
+  };
+  bfa::TrainOptions o = task_options();
+  o.patience = -1;
+  EXPECT_EQ(message(o), "patience=-1 must be >= 0 (0: no early stopping)");
+  o.patience = 0;
+  o.min_delta = -0.5;
+  EXPECT_EQ(message(o), "min_delta=-0.5 must be a finite number >= 0");
+  o.min_delta = 0;
+  o.patience = 3;
+  EXPECT_EQ(message(o),
+            "patience=3 and keep_best=false judge epochs by the held-out loss, but no held-out "
+            "set was given");
+  o.patience = 0;
+  o.keep_best = true;
+  EXPECT_NE(message(o).find("no held-out set was given"), std::string::npos);
+  EXPECT_TRUE(same_weights(heads, start));
+}
+
 TEST(Evaluate, CountsByHand) {
   // One layer with zero weights: the intra logit is the bias for every token, so the
   // scores are all equal and the top-k tie rule picks the smallest indices.

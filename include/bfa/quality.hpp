@@ -21,10 +21,40 @@
 
 #include "bfa/heads.hpp"
 #include "bfa/selection.hpp"
+#include "bfa/strategies.hpp"
 #include "bfa/synthetic.hpp"
 #include "bfa/train.hpp"
 
 namespace bfa {
+
+/// The counts behind the benchmark's metrics, summed over frames: what `run_quality`
+/// scores every strategy with and what `bfa eval` scores a user's selection with, against
+/// a frame's patch labels y_g (N values) and view labels w_v (V values), 0/1 or soft in
+/// [0, 1]. With v(g) the view of token g, over all frames added:
+///  - recall()         = Σ_kept y_g / Σ_all y_g (1 when no token is relevant);
+///  - camera_share()   = Σ_kept w_v(g) / #kept (0 when nothing is kept);
+///  - focused_recall() = Σ_kept y_g·w_v(g) / Σ_all y_g·w_v(g) (1 when that sum is 0);
+///  - mean_k()         = output rows per frame.
+/// Pooled rows (strategy `pool`) are credited per cell: a cell adds the share of its
+/// tokens that are relevant, so only full resolution earns full credit (docs/strategies.md).
+struct SelectionCounts {
+  double relevant = 0, relevant_kept = 0, kept = 0, kept_important = 0, outputs = 0;
+  double focused = 0, focused_kept = 0;  ///< relevant tokens of the cameras that matter
+  Index frames = 0;
+
+  /// Adds one frame's kept token indices (global, SPEC §1).
+  /// @throws InvalidArgument when an index is outside [0, N).
+  void add_kept(const ViewLayout& layout, const std::vector<Index>& kept,
+                const float* patch_labels, const float* view_labels);
+  /// Adds one frame's strategy output: its kept indices, or its pooled rows.
+  void add(const ViewLayout& layout, const StrategyResult& result, const float* patch_labels,
+           const float* view_labels);
+
+  double recall() const noexcept { return relevant > 0 ? relevant_kept / relevant : 1.0; }
+  double camera_share() const noexcept { return kept > 0 ? kept_important / kept : 0.0; }
+  double focused_recall() const noexcept { return focused > 0 ? focused_kept / focused : 1.0; }
+  double mean_k() const noexcept { return frames > 0 ? outputs / double(frames) : 0.0; }
+};
 
 /// Knobs of the benchmark (defaults: the demo's embedded configuration).
 struct QualityOptions {

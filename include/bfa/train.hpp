@@ -723,6 +723,18 @@ struct TrainOptions {
   double lambda_intra = 0.1;  ///< λ2
   std::uint64_t seed = 0;     ///< shuffling seed
   bool shuffle = true;        ///< false: every epoch visits the examples in order
+  /// Early stopping on the held-out L_aux (needs a held-out set; 0 = off): an epoch
+  /// *improves* when its held-out aux_loss is below the best so far minus `min_delta`
+  /// (the first epoch always does); training stops after `patience` epochs in a row
+  /// that do not improve. The best epoch is the last one that improved.
+  Index patience = 0;
+  double min_delta = 0.0;  ///< ≥ 0; the improvement an epoch must beat the best by
+  /// When training ends (all epochs, or stopped early), put back the weights of the best
+  /// epoch (needs a held-out set). false: the heads are those of the last epoch.
+  bool keep_best = false;
+
+  /// Whether fit needs a held-out set for these options.
+  bool needs_heldout() const noexcept { return patience > 0 || keep_best; }
 
   AdamOptions adam() const {
     AdamOptions a;
@@ -741,6 +753,9 @@ struct TrainOptions {
     BFA_CHECK(epochs >= 0, "epochs=", epochs, " must be >= 0");
     detail::check_limit(epochs, kMaxEpochs, "epochs", "kMaxEpochs");
     BFA_CHECK(batch_size >= 1, "batch_size=", batch_size, " must be >= 1");
+    BFA_CHECK(patience >= 0, "patience=", patience, " must be >= 0 (0: no early stopping)");
+    BFA_CHECK(std::isfinite(min_delta) && min_delta >= 0.0, "min_delta=", min_delta,
+              " must be a finite number >= 0");
     adam().validate();
     loss_weights().validate();
   }
@@ -752,6 +767,11 @@ struct EpochReport {
   std::int64_t steps = 0;              ///< Adam steps taken so far
   double train_loss = 0.0;             ///< mean L_aux per observation over the epoch's minibatches
   std::optional<EvalMetrics> heldout;  ///< after the epoch, when a held-out set was given
+  /// The best epoch so far by the held-out aux_loss (TrainOptions::patience's rule: the
+  /// last epoch that improved); 0 without a held-out set.
+  Index best_epoch = 0;
+  /// Epochs in a row, up to this one, that did not improve (0: this one improved).
+  Index epochs_without_improvement = 0;
 };
 
 /// Called after each epoch (progress lines, early stopping by the caller's own flag).
@@ -789,9 +809,12 @@ inline void shuffle(std::vector<Index>& order, std::mt19937_64& rng) noexcept {
 /// @param[in]     options  epochs, batch size, Adam, λ1, λ2, seed
 /// @param[in]     heldout  when not null, evaluated after every epoch
 /// @param[in]     on_epoch when set, called after every epoch
-/// @return one report per epoch
+/// @return one report per epoch run: fewer than options.epochs when early stopping
+///         (options.patience) ended training; with options.keep_best the heads are then
+///         those of the report's best_epoch
 /// @throws InvalidArgument (before any update) when the options, the data or the held-out
-///         data do not fit the heads.
+///         data do not fit the heads, or when patience or keep_best is set without a
+///         held-out set.
 template <class Scalar>
 std::vector<EpochReport> fit(Heads<Scalar>& heads, const Dataset<Scalar>& train,
                              const TrainOptions& options, const Dataset<Scalar>* heldout = nullptr,
@@ -799,6 +822,9 @@ std::vector<EpochReport> fit(Heads<Scalar>& heads, const Dataset<Scalar>& train,
   options.validate();
   train.validate(heads);
   if (heldout != nullptr) heldout->validate(heads);
+  BFA_CHECK(heldout != nullptr || !options.needs_heldout(),
+            "patience=", options.patience, " and keep_best=", options.keep_best ? "true" : "false",
+            " judge epochs by the held-out loss, but no held-out set was given");
   const AuxLossWeights weights = options.loss_weights();
   const ViewLayout& layout = train.layout;
   const Index n = layout.num_tokens();
@@ -814,6 +840,9 @@ std::vector<EpochReport> fit(Heads<Scalar>& heads, const Dataset<Scalar>& train,
   HeadsGradient<Scalar> grad;
   std::vector<EpochReport> history;
   history.reserve(static_cast<std::size_t>(options.epochs));
+  double best_loss = 0.0;
+  Index best_epoch = 0, stale = 0;
+  std::optional<Heads<Scalar>> best_heads;
   for (Index epoch = 1; epoch <= options.epochs; ++epoch) {
     std::iota(order.begin(), order.end(), Index(0));
     if (options.shuffle) detail::shuffle(order, rng);
@@ -833,10 +862,26 @@ std::vector<EpochReport> fit(Heads<Scalar>& heads, const Dataset<Scalar>& train,
     report.epoch = epoch;
     report.steps = adam.steps();
     report.train_loss = loss_sum / double(count);
-    if (heldout != nullptr) report.heldout = evaluate(heads, *heldout, weights);
+    if (heldout != nullptr) {
+      report.heldout = evaluate(heads, *heldout, weights);
+      const double loss = report.heldout->aux_loss;
+      // A NaN loss never improves (the comparison is false).
+      if (best_epoch == 0 ? !std::isnan(loss) : loss < best_loss - options.min_delta) {
+        best_loss = loss;
+        best_epoch = epoch;
+        stale = 0;
+        if (options.keep_best) best_heads = heads;
+      } else {
+        ++stale;
+      }
+      report.best_epoch = best_epoch;
+      report.epochs_without_improvement = stale;
+    }
     history.push_back(report);
     if (on_epoch) on_epoch(history.back());
+    if (options.patience > 0 && stale >= options.patience) break;
   }
+  if (options.keep_best && best_heads) heads = std::move(*best_heads);
   return history;
 }
 

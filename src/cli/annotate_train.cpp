@@ -1,6 +1,7 @@
 // bfa annotate / bfa train: from recorded boxes and phases to labels, and from frozen
 // features and labels to trained heads.
 #include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <iostream>
@@ -182,7 +183,23 @@ struct TrainArgs {
   double lr = 1e-3, weight_decay = 0.0, lambda_inter = 0.1, lambda_intra = 0.1;
   std::uint64_t seed = 0;
   bool quiet = false;
+  // early stopping (TrainOptions::patience, min_delta, keep_best)
+  Index patience = 0;
+  double min_delta = 0.0;
+  bool keep_best = false;
 };
+
+// "12.3s", "4m05s", "2h07m": elapsed and remaining time on the progress lines.
+std::string duration_text(double seconds) {
+  char buf[32];
+  if (seconds < 59.95)
+    std::snprintf(buf, sizeof buf, "%.1fs", seconds);
+  else if (seconds < 3600)
+    std::snprintf(buf, sizeof buf, "%dm%02ds", int(seconds) / 60, int(seconds) % 60);
+  else
+    std::snprintf(buf, sizeof buf, "%dh%02dm", int(seconds) / 3600, int(seconds) % 3600 / 60);
+  return buf;
+}
 
 std::vector<Index> parse_hidden(const std::string& text, const char* option) {
   if (text == "none") return {};
@@ -245,6 +262,9 @@ void run_train(const TrainArgs& a) {
   o.lambda_inter = a.lambda_inter;
   o.lambda_intra = a.lambda_intra;
   o.seed = a.seed;
+  o.patience = a.patience;
+  o.min_delta = a.min_delta;
+  o.keep_best = a.keep_best;
   try {
     o.validate();
   } catch (const InvalidArgument& e) {
@@ -273,6 +293,11 @@ void run_train(const TrainArgs& a) {
   const std::set<Index> held(heldout.begin(), heldout.end());
   if (held.size() == features.episodes().size())
     throw UsageError("--heldout-episodes holds out every episode; none is left to train on");
+  if (held.empty() && o.needs_heldout())
+    throw UsageError(std::string(a.patience > 0 ? "--patience " + std::to_string(a.patience)
+                                                : std::string("--keep-best")) +
+                     " judges epochs by the held-out loss, but no episode is held out "
+                     "(--heldout-fraction 0); give --heldout-fraction or --heldout-episodes");
 
   Dataset<float> train, test;
   train.layout = test.layout = features.layout();
@@ -291,8 +316,12 @@ void run_train(const TrainArgs& a) {
     std::fprintf(stderr, "bfa train: %lld training frames (%zu episodes), %lld held-out (%zu)\n",
                  static_cast<long long>(train.size()), train_ids.size(),
                  static_cast<long long>(test.size()), test_ids.size());
+  const auto started = std::chrono::steady_clock::now();
   const auto progress = [&](const EpochReport& r) {
     if (a.quiet) return;
+    const double elapsed =
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
+    const double left = elapsed / double(r.epoch) * double(o.epochs - r.epoch);
     std::fprintf(stderr, "epoch %lld/%lld  steps %lld  train L_aux %.4f",
                  static_cast<long long>(r.epoch), static_cast<long long>(o.epochs),
                  static_cast<long long>(r.steps), r.train_loss);
@@ -300,11 +329,30 @@ void run_train(const TrainArgs& a) {
       std::fprintf(stderr, "  held-out L_aux %.4f recall %.3f precision %.3f top-k %.3f views %.3f",
                    r.heldout->aux_loss, r.heldout->token_recall, r.heldout->token_precision,
                    r.heldout->topk_recall, r.heldout->view_accuracy);
-    std::fputc('\n', stderr);
+    if (o.needs_heldout()) std::fprintf(stderr, "  best %lld", static_cast<long long>(r.best_epoch));
+    // With early stopping the epochs left are at most this many.
+    std::fprintf(stderr, "  %s, %s%s left\n", duration_text(elapsed).c_str(),
+                 o.patience > 0 && r.epoch < o.epochs ? "at most " : "",
+                 duration_text(left).c_str());
     std::fflush(stderr);
   };
   const std::vector<EpochReport> history =
       fit(heads, train, o, test.examples.empty() ? nullptr : &test, progress);
+  const Index best = history.empty() ? 0 : history.back().best_epoch;
+  const bool stopped = Index(history.size()) < o.epochs;
+  if (!a.quiet && o.needs_heldout() && !history.empty()) {
+    if (stopped)
+      std::fprintf(stderr, "bfa train: stopped after epoch %lld: %lld epochs without held-out "
+                   "improvement (--patience %lld)",
+                   static_cast<long long>(history.size()), static_cast<long long>(a.patience),
+                   static_cast<long long>(a.patience));
+    else
+      std::fprintf(stderr, "bfa train: all %lld epochs run", static_cast<long long>(o.epochs));
+    std::fprintf(stderr, "; best epoch %lld (held-out L_aux %.4f)%s\n",
+                 static_cast<long long>(best),
+                 history[std::size_t(best > 0 ? best - 1 : 0)].heldout->aux_loss,
+                 o.keep_best ? ", its weights written" : "");
+  }
   // A learning rate too large for the data makes Adam diverge: refuse to write such heads
   // (prune would refuse to load them) and say what to change.
   if (!heads.all_finite())
@@ -328,10 +376,22 @@ void run_train(const TrainArgs& a) {
   j["train_loss"] =
       history.empty() ? nlohmann::json(nullptr) : nlohmann::json(history.back().train_loss);
   j["train"] = metrics_json(evaluate(heads, train, o.loss_weights()));
+  // With --keep-best the heads written are the best epoch's: report its held-out scores.
+  const EpochReport* final_epoch =
+      history.empty() ? nullptr
+                      : &history[std::size_t(o.keep_best && best > 0 ? best - 1
+                                                                     : Index(history.size()) - 1)];
   j["heldout"] = test.examples.empty()
                      ? nlohmann::json(nullptr)
-                     : metrics_json(history.empty() ? evaluate(heads, test, o.loss_weights())
-                                                    : *history.back().heldout);
+                     : metrics_json(final_epoch ? *final_epoch->heldout
+                                                : evaluate(heads, test, o.loss_weights()));
+  // Only with the early-stopping flags, so that the default output stays as it was.
+  if (o.needs_heldout()) {
+    j["epochs_run"] = history.size();
+    j["stopped_early"] = stopped;
+    j["best_epoch"] = best;
+    j["weights_from_epoch"] = o.keep_best ? best : Index(history.size());
+  }
   print_json(j);
 }
 
@@ -438,6 +498,18 @@ void add_train(CLI::App& root) {
   cmd->add_option("--seed", a->seed, "seed of the initial weights and of the shuffling")
       ->capture_default_str();
   cmd->add_flag("--quiet", a->quiet, "no progress lines on stderr");
+  // --- early stopping (TrainOptions::patience, min_delta, keep_best; needs a held-out set) ---
+  cmd->add_option("--patience", a->patience,
+                  "stop after this many epochs in a row without a held-out L_aux below the best "
+                  "so far minus --min-delta (0: run every epoch)")
+      ->check(CLI::Range(Index(0), limits::kEpochs))
+      ->capture_default_str();
+  cmd->add_option("--min-delta", a->min_delta,
+                  "how much an epoch's held-out L_aux must beat the best by to count as better")
+      ->check(CLI::NonNegativeNumber)
+      ->capture_default_str();
+  cmd->add_flag("--keep-best", a->keep_best,
+                "write the weights of the best epoch (lowest held-out L_aux), not the last");
   cmd->callback([a] { run_train(*a); });
 }
 

@@ -25,7 +25,8 @@ int main(int argc, char** argv) {
       "bfa " BFA_VERSION_STRING
       " - BFA++ hierarchical visual token pruning for multi-view robot policies.\n"
       "Scores tokens with the trained Intra-IP/Inter-IP heads, smooths them spatially and keeps "
-      "a fixed number K per observation. Every command prints JSON (or a table) on stdout; "
+      "a fixed number K per observation. Every command prints JSON (or a table, or with "
+      "--format text a summary) on stdout; "
       "errors are one line on stderr (exit 2 for usage, 1 otherwise).",
       "bfa"};
   app.require_subcommand(1);
@@ -37,6 +38,7 @@ int main(int argc, char** argv) {
   bfa::cli::add_train(app);
   bfa::cli::add_viz(app);
   bfa::cli::add_demo(app);
+  bfa::cli::add_eval(app);
   // Every numeric option of every command: an empty, non-numeric, non-finite or
   // out-of-range value is a usage error (exit 2), never a silent 0 or a clamp.
   bfa::cli::check_numeric_options(app);

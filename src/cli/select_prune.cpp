@@ -215,6 +215,56 @@ nlohmann::json strategy_json(const ViewLayout& layout, const std::string& name,
   return j;
 }
 
+// The text summary's content and the kept-indices file of a selection (--format text,
+// --output).
+template <class S>
+SelectionSummary summary_of(const BasicSelection<S>& s) {
+  SelectionSummary m;
+  m.size = Index(s.kept.size());
+  m.kept = s.kept;
+  m.kept_per_view = s.kept_per_view;
+  m.inter.assign(s.inter.begin(), s.inter.end());
+  m.replaced_nonfinite = s.replaced_nonfinite;
+  return m;
+}
+
+SelectionSummary summary_of(const std::string& name, const StrategyResult& r) {
+  SelectionSummary m;
+  m.strategy = name;
+  m.size = r.size();
+  m.adaptive = r.adaptive_size;
+  m.pooled = r.kind == OutputKind::pooled_rows;
+  m.kept = r.kept;
+  m.kept_per_view = r.kept_per_view;
+  m.inter.assign(r.inter.begin(), r.inter.end());
+  m.pooled_grids = r.pooled_grids;
+  m.replaced_nonfinite = r.replaced_nonfinite;
+  return m;
+}
+
+template <class S>
+KeptOutput kept_output(const std::vector<Index>& kept, const std::vector<Index>& per_view,
+                       const std::vector<S>& scores, const char* by) {
+  return KeptOutput{kept, per_view, std::vector<double>(scores.begin(), scores.end()), by};
+}
+
+// The output options of select and prune: --format, and where the kept indices go.
+struct OutputArgs {
+  std::string format = "json";
+  std::string output;
+};
+
+// Prints the command's JSON document, or the text summary (plus `extra` lines).
+void print_result(const OutputArgs& out, const nlohmann::json& j, const ViewLayout& layout,
+                  const SelectionSummary& summary, const std::string& extra = {}) {
+  if (out.format == "text") {
+    std::cout << summary_text(layout, summary) << extra;
+    if (!out.output.empty()) std::cout << "wrote " << shown(out.output, 300) << "\n";
+    return;
+  }
+  print_json(j);
+}
+
 // Runs a strategy other than bfapp on scores (and tokens, where it reads them).
 StrategyResult run_strategy(const SelectionArgs& a, const SelectionOptions& o,
                             const ViewLayout& layout, const std::vector<float>& intra,
@@ -244,13 +294,23 @@ StrategyResult run_strategy(const SelectionArgs& a, const SelectionOptions& o,
 void add_select(CLI::App& root) {
   auto args = std::make_shared<SelectionArgs>();
   auto scores = std::make_shared<std::string>();
+  auto out = std::make_shared<OutputArgs>();
   CLI::App* cmd = root.add_subcommand(
       "select",
       "Select tokens from precomputed scores (intra.{v} [H_v, W_v] sigmoid scores and inter [V] "
-      "in a safetensors file) and print the selection as JSON.");
+      "in a safetensors file) and print the selection as JSON (or, with --format text, a "
+      "summary).");
   cmd->add_option("--scores", *scores, "scores file (safetensors)")->required();
   add_selection_options(*cmd, *args);
-  cmd->callback([args, scores] {
+  // --- output options (--format, --output) ---
+  add_format_option(*cmd, out->format);
+  cmd->add_option("--output", out->output,
+                  "also write the kept indices to this file: CSV (index,view,row,col,score) "
+                  "when it ends in .csv, else safetensors (kept [K], kept_per_view [V], I64)");
+  // ---
+  cmd->callback([args, scores, out] {
+    // Before any work: the output can be written and is not an input.
+    if (!out->output.empty()) io::check_output_path(out->output, {*scores});
     if (args->strategy != "bfapp") {
       const io::SafetensorsFile file = io::SafetensorsFile::load(*scores);
       const io::ScoreFile<float> f = io::load_scores<float>(file);
@@ -266,14 +326,21 @@ void add_select(CLI::App& root) {
       const StrategyResult r =
           run_strategy(*args, to_options(*args, f.layout.num_views()), f.layout, f.intra, f.inter,
                        nullptr, external.empty() ? nullptr : &external);
-      print_json(strategy_json(f.layout, args->strategy, r));
+      if (!out->output.empty())
+        write_kept_file(out->output, f.layout,
+                        kept_output(r.kept, r.kept_per_view, r.refined, "bfa select"));
+      print_result(*out, strategy_json(f.layout, args->strategy, r), f.layout,
+                   summary_of(args->strategy, r));
       return;
     }
     const io::ScoreFile<double> f = io::load_scores<double>(*scores);
     check_saw_limit(f.layout, *scores, !args->no_saw);
     Selector<double> selector(f.layout, to_options(*args, f.layout.num_views()));
     const BasicSelection<double> s = selector.select(f.intra.data(), f.inter.data());
-    print_json(selection_json(f.layout, s));
+    if (!out->output.empty())
+      write_kept_file(out->output, f.layout,
+                      kept_output(s.kept, s.kept_per_view, s.refined, "bfa select"));
+    print_result(*out, selection_json(f.layout, s), f.layout, summary_of(s));
   });
 }
 
@@ -281,20 +348,26 @@ void add_prune(CLI::App& root) {
   auto args = std::make_shared<SelectionArgs>();
   auto weights = std::make_shared<std::string>();
   auto tokens = std::make_shared<std::string>();
-  auto output = std::make_shared<std::string>();
+  auto out = std::make_shared<OutputArgs>();
   CLI::App* cmd = root.add_subcommand(
       "prune",
       "Score one observation's tokens (tokens.{v} [H_v, W_v, D], optional cls [V, D_c]) with "
       "trained heads (intra.{k}.weight/bias, inter.{k}.weight/bias) and print what is kept as "
-      "JSON.");
+      "JSON (or, with --format text, a summary).");
   cmd->add_option("--weights", *weights, "heads file (safetensors, PyTorch state_dict names)")
       ->required();
   cmd->add_option("--tokens", *tokens, "tokens file (safetensors)")->required();
-  cmd->add_option("--output", *output,
-                  "also write the pruned tokens (pruned [K, D]) and kept indices to this "
-                  "safetensors file");
   add_selection_options(*cmd, *args);
-  cmd->callback([args, weights, tokens, output] {
+  // --- output options (--format, --output) ---
+  add_format_option(*cmd, out->format);
+  cmd->add_option("--output", out->output,
+                  "also write the result to this file: safetensors with the pruned tokens "
+                  "(pruned [K, D]) and the kept indices (kept [K], kept_per_view [V], I64), or, "
+                  "when it ends in .csv, the kept indices alone as CSV "
+                  "(index,view,row,col,score)");
+  // ---
+  cmd->callback([args, weights, tokens, out] {
+    const std::string* output = &out->output;
     // Before any work: the output can be written and is not an input.
     if (!output->empty()) io::check_output_path(*output, {*weights, *tokens});
     const io::TokenFile<double> t = io::load_tokens<double>(*tokens);
@@ -327,10 +400,11 @@ void add_prune(CLI::App& root) {
           for (std::size_t i = 0; i < r.kept.size(); ++i) rows.row(Index(i)) = tf.row(r.kept[i]);
         }
         io::SafetensorsWriter w;
-        w.add_matrix("pruned", rows.data(), {rows.rows(), rows.cols()});
-        w.write(*output);
+        if (!is_csv_path(*output)) w.add_matrix("pruned", rows.data(), {rows.rows(), rows.cols()});
+        write_kept_file(*output, t.layout,
+                        kept_output(r.kept, r.kept_per_view, r.refined, "bfa prune"), &w);
       }
-      print_json(j);
+      print_result(*out, j, t.layout, summary_of(args->strategy, r));
       return;
     }
     RowMatrixXd pruned(pruner.output_size(), t.tokens.cols());
@@ -342,12 +416,12 @@ void add_prune(CLI::App& root) {
     j["intra"] = per_view(t.layout, s.intra);
     if (!output->empty()) {
       io::SafetensorsWriter w;
-      w.add_matrix("pruned", pruned.data(), {pruned.rows(), pruned.cols()});
-      std::vector<double> kept(s.kept.begin(), s.kept.end());
-      w.add_matrix("kept", kept.data(), {Index(kept.size())}, io::Dtype::F64);
-      w.write(*output);
+      if (!is_csv_path(*output))
+        w.add_matrix("pruned", pruned.data(), {pruned.rows(), pruned.cols()});
+      write_kept_file(*output, t.layout,
+                      kept_output(s.kept, s.kept_per_view, s.refined, "bfa prune"), &w);
     }
-    print_json(j);
+    print_result(*out, j, t.layout, summary_of(s));
   });
 }
 

@@ -13,6 +13,7 @@
 
 #include <Eigen/Core>
 #include <algorithm>
+#include <cmath>
 #include <cerrno>
 #include <cstdio>
 #include <cstring>
@@ -52,6 +53,7 @@ std::optional<Dtype> readable_dtype(std::string_view s) {
   if (s == "BF16") return Dtype::BF16;
   if (s == "F32") return Dtype::F32;
   if (s == "F64") return Dtype::F64;
+  if (s == "I64") return Dtype::I64;
   return std::nullopt;
 }
 
@@ -59,8 +61,7 @@ std::optional<Dtype> readable_dtype(std::string_view s) {
 /// "not supported" rather than as garbage.
 bool is_standard_dtype(std::string_view s) {
   static constexpr const char* kNames[] = {
-      "BOOL", "U8",      "I8",      "I16",     "U16",     "I32",     "U32", "I64",
-      "U64",  "F8_E4M3", "F8_E5M2", "F8_E8M0", "F6_E2M3", "F6_E3M2", "F4",  "C64"};
+      "BOOL", "U8",      "I8",      "I16",     "U16",     "I32",     "U32", "U64",  "F8_E4M3", "F8_E5M2", "F8_E8M0", "F6_E2M3", "F6_E3M2", "F4",  "C64"};
   return std::any_of(std::begin(kNames), std::end(kNames), [s](const char* n) { return s == n; });
 }
 
@@ -424,7 +425,7 @@ Parsed validate(const std::uint8_t* bytes, std::size_t size, const std::string& 
     if (!dtype) {
       if (is_standard_dtype(raw.dtype)) {
         refuse(file, "tensor '", shown(name), "': dtype ", shown(raw.dtype),
-               " is not supported (F16, BF16, F32, F64 are)");
+               " is not supported (F16, BF16, F32, F64, I64 are)");
       }
       refuse(file, "tensor '", shown(name), "': unknown dtype '", shown(raw.dtype), "'");
     }
@@ -533,6 +534,8 @@ Scalar load_element(const std::uint8_t* p, Dtype dtype) noexcept {
       return static_cast<Scalar>(load_le<float>(p));
     case Dtype::F64:
       return static_cast<Scalar>(load_le<double>(p));
+    case Dtype::I64:
+      return static_cast<Scalar>(load_le<std::int64_t>(p));
   }
   return Scalar(0);
 }
@@ -563,6 +566,9 @@ void convert_all(const std::uint8_t* src, Dtype dtype, std::int64_t numel, Scala
     case Dtype::F64:
       for (std::size_t i = 0; i < n; ++i) out[i] = load_element<Scalar>(src + i * step, Dtype::F64);
       break;
+    case Dtype::I64:
+      for (std::size_t i = 0; i < n; ++i) out[i] = load_element<Scalar>(src + i * step, Dtype::I64);
+      break;
   }
 }
 
@@ -592,6 +598,8 @@ void store_element(std::uint8_t* p, Dtype dtype, Scalar value) noexcept {
       std::memcpy(p, &d, 8);
       break;
     }
+    case Dtype::I64:  // add_converted refuses it: integers go through add_indices
+      break;
   }
 }
 
@@ -609,6 +617,8 @@ const char* dtype_name(Dtype dtype) noexcept {
       return "F32";
     case Dtype::F64:
       return "F64";
+    case Dtype::I64:
+      return "I64";
   }
   return "?";
 }
@@ -621,6 +631,7 @@ std::size_t dtype_size(Dtype dtype) noexcept {
     case Dtype::F32:
       return 4;
     case Dtype::F64:
+    case Dtype::I64:
       return 8;
   }
   return 0;
@@ -716,6 +727,26 @@ TensorView SafetensorsFile::view(std::string_view name) const {
   return TensorView(data_ + t.begin, t);
 }
 
+std::vector<std::int64_t> SafetensorsFile::indices(std::string_view name) const {
+  const TensorView v = view(name);
+  std::vector<std::int64_t> out(static_cast<std::size_t>(v.numel()));
+  if (v.dtype() == Dtype::I64) {
+    if (!out.empty()) std::memcpy(out.data(), v.data(), out.size() * sizeof(std::int64_t));
+    return out;
+  }
+  // Files written before I64 hold indices as floating-point numbers: each must be an
+  // integer that a double represents exactly.
+  constexpr double kExact = 9007199254740992.0;  // 2^53
+  for (std::size_t i = 0; i < out.size(); ++i) {
+    const double x = v.at(static_cast<std::int64_t>(i));
+    if (!(std::floor(x) == x && std::abs(x) <= kExact))
+      refuse(name_, "tensor '", shown(std::string(name)), "' (", dtype_name(v.dtype()),
+             ") holds ", x, " at element ", i, ", which is not an index (an integer)");
+    out[i] = static_cast<std::int64_t>(x);
+  }
+  return out;
+}
+
 // --- SafetensorsWriter ----------------------------------------------------------------
 
 std::int64_t SafetensorsWriter::check_new(const std::string& name,
@@ -755,6 +786,11 @@ void SafetensorsWriter::add(std::string name, Dtype dtype, std::vector<std::int6
   entries_.push_back(std::move(e));
 }
 
+void SafetensorsWriter::add_indices(std::string name, const std::int64_t* data,
+                                    std::vector<std::int64_t> shape) {
+  add(std::move(name), Dtype::I64, std::move(shape), data);  // the host is little-endian
+}
+
 namespace {
 template <class Scalar>
 std::vector<std::uint8_t> encode(const Scalar* data, std::int64_t numel, Dtype dtype) {
@@ -769,6 +805,8 @@ std::vector<std::uint8_t> encode(const Scalar* data, std::int64_t numel, Dtype d
 
 void SafetensorsWriter::add_converted(std::string name, const float* data,
                                       std::vector<std::int64_t> shape, Dtype stored) {
+  BFA_CHECK(stored != Dtype::I64, "tensor '", name,
+            "': add_matrix stores floating-point values; write integers with add_indices");
   const std::int64_t numel = check_new(name, shape);
   BFA_CHECK(data != nullptr || numel == 0, "tensor '", name, "' has ", numel,
             " elements but its data pointer is null");
@@ -777,6 +815,8 @@ void SafetensorsWriter::add_converted(std::string name, const float* data,
 
 void SafetensorsWriter::add_converted(std::string name, const double* data,
                                       std::vector<std::int64_t> shape, Dtype stored) {
+  BFA_CHECK(stored != Dtype::I64, "tensor '", name,
+            "': add_matrix stores floating-point values; write integers with add_indices");
   const std::int64_t numel = check_new(name, shape);
   BFA_CHECK(data != nullptr || numel == 0, "tensor '", name, "' has ", numel,
             " elements but its data pointer is null");

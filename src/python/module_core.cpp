@@ -1536,7 +1536,8 @@ loss is (1/B) sum_b L_aux(b), as bfa's trainer minimises.
   py::class_<TrainOptions>(m, "TrainOptions", "Settings of fit (train.hpp): Adam, lambdas, epochs.")
       .def(py::init([](Index epochs, Index batch_size, double learning_rate, double beta1,
                        double beta2, double eps, double weight_decay, bool decoupled,
-                       double lambda_inter, double lambda_intra, std::uint64_t seed, bool shuffle) {
+                       double lambda_inter, double lambda_intra, std::uint64_t seed, bool shuffle,
+                       Index patience, double min_delta, bool keep_best) {
              TrainOptions o;
              o.epochs = epochs;
              o.batch_size = batch_size;
@@ -1550,13 +1551,17 @@ loss is (1/B) sum_b L_aux(b), as bfa's trainer minimises.
              o.lambda_intra = lambda_intra;
              o.seed = seed;
              o.shuffle = shuffle;
+             o.patience = patience;
+             o.min_delta = min_delta;
+             o.keep_best = keep_best;
              return o;
            }),
            py::arg("epochs") = 10, py::arg("batch_size") = 16, py::arg("learning_rate") = 1e-3,
            py::arg("beta1") = 0.9, py::arg("beta2") = 0.999, py::arg("eps") = 1e-8,
            py::arg("weight_decay") = 0.0, py::arg("decoupled_weight_decay") = false,
            py::arg("lambda_inter") = 0.1, py::arg("lambda_intra") = 0.1, py::arg("seed") = 0,
-           py::arg("shuffle") = true)
+           py::arg("shuffle") = true, py::arg("patience") = 0, py::arg("min_delta") = 0.0,
+           py::arg("keep_best") = false)
       .def_readwrite("epochs", &TrainOptions::epochs)
       .def_readwrite("batch_size", &TrainOptions::batch_size)
       .def_readwrite("learning_rate", &TrainOptions::learning_rate)
@@ -1568,7 +1573,13 @@ loss is (1/B) sum_b L_aux(b), as bfa's trainer minimises.
       .def_readwrite("lambda_inter", &TrainOptions::lambda_inter)
       .def_readwrite("lambda_intra", &TrainOptions::lambda_intra)
       .def_readwrite("seed", &TrainOptions::seed)
-      .def_readwrite("shuffle", &TrainOptions::shuffle);
+      .def_readwrite("shuffle", &TrainOptions::shuffle)
+      .def_readwrite("patience", &TrainOptions::patience,
+                     "early stopping: epochs in a row without held-out improvement (0: off)")
+      .def_readwrite("min_delta", &TrainOptions::min_delta,
+                     "early stopping: the improvement an epoch must beat the best by")
+      .def_readwrite("keep_best", &TrainOptions::keep_best,
+                     "return the weights of the best held-out epoch, not the last");
 
   py::class_<EvalMetrics>(m, "EvalMetrics", "Held-out quality of the heads (train.hpp).")
       .def_readonly("examples", &EvalMetrics::examples)
@@ -1585,6 +1596,8 @@ loss is (1/B) sum_b L_aux(b), as bfa's trainer minimises.
       .def_readonly("steps", &EpochReport::steps)
       .def_readonly("train_loss", &EpochReport::train_loss)
       .def_readonly("heldout", &EpochReport::heldout)
+      .def_readonly("best_epoch", &EpochReport::best_epoch)
+      .def_readonly("epochs_without_improvement", &EpochReport::epochs_without_improvement)
       .def("__repr__", [](const EpochReport& r) {
         return "EpochReport(epoch=" + std::to_string(r.epoch) +
                ", train_loss=" + std::to_string(r.train_loss) + ")";

@@ -132,6 +132,38 @@ def test_fit_calls_back_every_epoch_and_lowers_the_loss():
         bfa.fit(heads, data, bfa.TrainOptions(batch_size=0))
 
 
+def test_fit_stops_early_and_keeps_the_best_epoch():
+    layout = bfa.ViewLayout(GRIDS)
+    rng = np.random.default_rng(6)
+    tokens = rng.standard_normal((12, N, D))
+    yi = (tokens[:, :, 0] > 0).astype(float)
+    yv = np.tile([1.0, 0.0, 1.0], (12, 1))
+    train = bfa.Dataset(layout, tokens[:8], yi[:8], yv[:8])
+    held = bfa.Dataset(layout, tokens[8:], yi[8:], yv[8:])
+
+    def start():
+        return bfa.Heads.random(D, V, intra_hidden=[8], inter_hidden=[4], seed=1)
+
+    # min_delta above any loss: only epoch 1 improves, so patience 2 stops after epoch 3,
+    # and keep_best returns the weights of a one-epoch fit.
+    o = bfa.TrainOptions(epochs=9, batch_size=4, learning_rate=1e-2, patience=2, min_delta=1e9,
+                         keep_best=True)
+    assert (o.patience, o.min_delta, o.keep_best) == (2, 1e9, True)
+    best = start()
+    hist = bfa.fit(best, train, o, heldout=held)
+    assert [r.epoch for r in hist] == [1, 2, 3]
+    assert [r.best_epoch for r in hist] == [1, 1, 1]
+    assert [r.epochs_without_improvement for r in hist] == [0, 1, 2]
+    one = start()
+    bfa.fit(one, train, bfa.TrainOptions(epochs=1, batch_size=4, learning_rate=1e-2), heldout=held)
+    for k, v in best.to_tensors().items():
+        np.testing.assert_array_equal(v, one.to_tensors()[k])
+    with pytest.raises(ValueError, match="no held-out set"):
+        bfa.fit(start(), train, o)
+    with pytest.raises(ValueError, match="patience=-1"):
+        bfa.fit(start(), train, bfa.TrainOptions(patience=-1), heldout=held)
+
+
 def test_every_strategy_runs_by_name():
     layout = bfa.ViewLayout(GRIDS)
     rng = np.random.default_rng(1)

@@ -9,8 +9,9 @@
 /// lies inside its bytes, and no later accessor can read out of bounds. The rules and the
 /// choices made where the format is silent are listed in docs/file-formats.md.
 ///
-/// Readable dtypes are F16, BF16, F32 and F64 (what PyTorch heads are trained in); the
-/// other standard dtypes are recognised and refused by name.
+/// Readable dtypes are F16, BF16, F32 and F64 (what PyTorch heads are trained in) and
+/// I64 (kept indices, torch.int64); the other standard dtypes are recognised and refused
+/// by name.
 
 #include <cstddef>
 #include <cstdint>
@@ -26,13 +27,14 @@
 
 namespace bfa::io {
 
-/// The element types the reader can convert to float / double.
-enum class Dtype { F16, BF16, F32, F64 };
+/// The element types the reader can convert to float / double. I64 (token indices) is
+/// converted too, exactly up to 2^53; `SafetensorsFile::indices` reads it exactly.
+enum class Dtype { F16, BF16, F32, F64, I64 };
 
-/// The safetensors name of a dtype: "F16", "BF16", "F32", "F64".
+/// The safetensors name of a dtype: "F16", "BF16", "F32", "F64", "I64".
 const char* dtype_name(Dtype dtype) noexcept;
 
-/// Bytes per element: 2, 2, 4, 8.
+/// Bytes per element: 2, 2, 4, 8, 8.
 std::size_t dtype_size(Dtype dtype) noexcept;
 
 /// One entry of the header, after validation.
@@ -177,6 +179,12 @@ class SafetensorsFile {
     return m;
   }
 
+  /// Tensor `name` (any shape, flattened row-major) as exact integers: an I64 tensor as
+  /// stored; a floating-point tensor (index files written before I64, such as `kept` F64
+  /// of `bfa prune --output`) when every element is an integer of magnitude ≤ 2^53.
+  /// @throws FormatError when there is no such tensor or an element is not an integer.
+  std::vector<std::int64_t> indices(std::string_view name) const;
+
  private:
   struct Storage;
   SafetensorsFile(std::unique_ptr<Storage> storage, std::string name, const LoadOptions& options);
@@ -208,7 +216,7 @@ class SafetensorsWriter {
   void add(std::string name, Dtype dtype, std::vector<std::int64_t> shape, const void* data);
 
   /// Adds a tensor from float or double values, converted to `stored` (F16/BF16 round to
-  /// nearest even).
+  /// nearest even; I64 is refused: use add_indices).
   /// @param data  numel values in row-major order (caller-owned, read now)
   /// @throws InvalidArgument as `add`.
   template <class Scalar>
@@ -218,6 +226,10 @@ class SafetensorsWriter {
                   "SafetensorsWriter::add_matrix takes float or double");
     add_converted(std::move(name), data, std::move(shape), stored);
   }
+
+  /// Adds an I64 tensor of integers (token indices), stored exactly.
+  /// @throws InvalidArgument as `add`.
+  void add_indices(std::string name, const std::int64_t* data, std::vector<std::int64_t> shape);
 
   /// Sets `__metadata__[key] = value` (replacing an earlier value).
   /// @throws InvalidArgument when key or value is not valid UTF-8.
