@@ -601,7 +601,8 @@ metadata grids. FeaturesFile.open validates it; tokens(e) / cls(e) read one epis
   // ================================================================ raw safetensors
   py::class_<io::SafetensorsFile>(m, "SafetensorsFile", R"doc(
 A validated safetensors file (SPEC §9): every rule is checked on load, errors name the file.
-tensors: the names; metadata: dict; tensor(name): float64 numpy copy; info(name): dtype and shape.
+tensors: the names; metadata: dict; tensor(name): float64 numpy copy; indices(name): int64
+(kept indices); info(name): dtype and shape.
 )doc")
       .def_static(
           "load",
@@ -644,7 +645,18 @@ tensors: the names; metadata: dict; tensor(name): float64 numpy copy; info(name)
             v.copy_to(a.mutable_data());
             return a;
           },
-          py::arg("name"), "The tensor as a float64 numpy array.");
+          py::arg("name"), "The tensor as a float64 numpy array.")
+      .def(
+          "indices",
+          [](const io::SafetensorsFile& f, const std::string& n) {
+            const std::vector<std::int64_t> v = f.indices(n);
+            py::array_t<std::int64_t> a(py::ssize_t(v.size()));
+            std::copy(v.begin(), v.end(), a.mutable_data());
+            return a;
+          },
+          py::arg("name"),
+          "An index tensor (I64, or integral floats of older files such as kept F64) as a "
+          "flat int64 numpy array.");
   py::class_<io::SafetensorsWriter>(m, "SafetensorsWriter", "Builds a safetensors file.")
       .def(py::init<>())
       .def(

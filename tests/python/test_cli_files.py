@@ -174,6 +174,34 @@ def test_safetensors_reader_and_writer(tmp_path):
     np.testing.assert_array_equal(bfa.SafetensorsFile.load(path).tensor("b"), [1.5, 2.5])
 
 
+def test_cli_output_kept_indices_read_as_int64(tmp_path):
+    layout = bfa.ViewLayout(GRIDS)
+    rng = np.random.default_rng(3)
+    scores = str(tmp_path / "scores.safetensors")
+    bfa.save_scores(scores, layout, rng.random(layout.num_tokens), np.array([0.8, 0.3, 0.8]))
+    kept_file = str(tmp_path / "kept.safetensors")
+    cli = _cli("select", "--scores", scores, "--output", kept_file)
+    f = bfa.SafetensorsFile.load(kept_file)
+    assert f.info("kept") == ("I64", [cli["K"]])
+    kept = f.indices("kept")
+    assert kept.dtype == np.int64 and kept.tolist() == cli["kept"]
+    assert f.indices("kept_per_view").tolist() == cli["kept_per_view"]
+    assert f.metadata["grids"] == "4x4,3x5,2x2"
+    # The CSV form, read with numpy.
+    csv = str(tmp_path / "kept.csv")
+    _cli("select", "--scores", scores, "--output", csv)
+    table = np.loadtxt(csv, delimiter=",", skiprows=1, ndmin=2)
+    assert table[:, 0].astype(np.int64).tolist() == cli["kept"]
+    # An index file of older writers (F64) reads the same; a fraction does not.
+    w = bfa.SafetensorsWriter()
+    w.add("kept", np.array([4.0, 1.0]), dtype="F64")
+    w.add("bad", np.array([0.5]), dtype="F64")
+    old = bfa.SafetensorsFile.from_bytes(w.to_bytes(), "old")
+    assert old.indices("kept").tolist() == [4, 1]
+    with pytest.raises(ValueError, match="not an index"):
+        old.indices("bad")
+
+
 def test_labels_and_features_files(tmp_path):
     layout = bfa.ViewLayout([(2, 2), (1, 3)])
     rng = np.random.default_rng(1)
