@@ -678,15 +678,20 @@ TEST(Fit, EarlyStoppingByHand) {
 // the first epoch that is P epochs past its best; the weights are those of a plain fit of
 // that many epochs, and keep_best gives those of a plain fit of best_epoch epochs.
 TEST(Fit, EarlyStoppingFollowsTheHeldOutLoss) {
-  const Dataset<double> train = make_task(13, 32, false);
+  // Six training examples and a wide head: it overfits, so the held-out loss turns up.
+  const Dataset<double> train = make_task(13, 6, false);
   const Dataset<double> heldout = make_task(14, 16, false);
-  const Heads<double> start = Heads<double>::random(16, 3, 16, {6}, {6}, Activation::gelu, 4);
+  const Heads<double> start = Heads<double>::random(16, 3, 16, {32}, {16}, Activation::gelu, 4);
   bfa::TrainOptions o = task_options();
-  o.epochs = 12;
-  o.learning_rate = 5e-2;  // large enough for the held-out loss to go up now and then
+  o.epochs = 30;
+  o.batch_size = 2;
+  o.learning_rate = 5e-2;
   Heads<double> full = start;
   const auto all = bfa::fit(full, train, o, &heldout);
-  ASSERT_EQ(all.size(), 12u);
+  ASSERT_EQ(all.size(), 30u);
+  std::string curve;
+  for (const auto& r : all) curve += std::to_string(r.heldout->aux_loss).substr(0, 6) + " ";
+  RecordProperty("heldout_curve", curve);
   Index best = 0;
   double best_loss = 0;
   for (const auto& r : all) {
@@ -701,6 +706,9 @@ TEST(Fit, EarlyStoppingFollowsTheHeldOutLoss) {
         stop = r.epoch;
         break;
       }
+    // The case is exercised: training stops before the end, past its best epoch.
+    EXPECT_LT(stop, o.epochs) << "patience " << patience << ", held-out losses " << curve;
+    EXPECT_LT(all[std::size_t(stop - 1)].best_epoch, stop);
     bfa::TrainOptions p = o;
     p.patience = patience;
     Heads<double> h = start;
