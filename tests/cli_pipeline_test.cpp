@@ -804,7 +804,8 @@ TEST(CliEval, ScoresAKeptFileByHand) {
   EXPECT_DOUBLE_EQ(j.at("camera_share").get<double>(), 1.0);
   EXPECT_DOUBLE_EQ(j.at("focused_recall").get<double>(), 0.0);
   // Text: a few lines for people.
-  const CliRun t = bfa_cli("eval --labels " + h.path + " --kept " + csv + " --frame 0 --format text");
+  const CliRun t =
+      bfa_cli("eval --labels " + h.path + " --kept " + csv + " --frame 0 --format text");
   ASSERT_EQ(t.status, 0) << t.err;
   EXPECT_EQ(std::count(t.out.begin(), t.out.end(), '\n'), 5) << t.out;
   EXPECT_NE(t.out.find("recall          0.6667  (2.0 of 3.0 task-relevant tokens kept)"),
@@ -828,8 +829,7 @@ TEST(CliEval, RefusesBadInputNamingTheOptionOrTheFile) {
   expect_one_line_error(bfa_cli(base + " --frame 0 --strategy flat"), 2, "--strategy configures");
   expect_one_line_error(bfa_cli(base + " --frame 0 --format yaml"), 2, "yaml");
   expect_one_line_error(bfa_cli("eval --labels " + h.path), 2, "needs --kept FILE");
-  expect_one_line_error(bfa_cli("eval --labels " + h.path + " --features " + kept), 2,
-                        "--weights");
+  expect_one_line_error(bfa_cli("eval --labels " + h.path + " --features " + kept), 2, "--weights");
   expect_one_line_error(bfa_cli(base + " --frame 0 --features " + kept), 2, "--features");
   // The file is at fault (exit 1): named, with the value.
   write_kept(kept, {0, 4});
@@ -902,12 +902,12 @@ TEST(CliEval, ScoresAStrategyOnEveryLabelledFrame) {
   expect_one_line_error(bfa_cli("eval --labels " + lp + " --features " + fp + " --weights " + hp +
                                 " --strategy topk_external"),
                         2, "--strategy topk_external ranks external scores");
-  expect_one_line_error(bfa_cli("eval --labels " + lp + " --features " + fp + " --weights " + hp +
-                                " --episodes 9"),
-                        2, "--episodes names episode 9");
-  expect_one_line_error(bfa_cli("eval --labels " + lp + " --features " + fp + " --weights " + hp +
-                                " --beta 2"),
-                        2, "--beta 2 is outside [0, 1)");
+  expect_one_line_error(
+      bfa_cli("eval --labels " + lp + " --features " + fp + " --weights " + hp + " --episodes 9"),
+      2, "--episodes names episode 9");
+  expect_one_line_error(
+      bfa_cli("eval --labels " + lp + " --features " + fp + " --weights " + hp + " --beta 2"), 2,
+      "--beta 2 is outside [0, 1)");
 }
 
 // ---------------------------------------------------------------------------------------

@@ -3,8 +3,8 @@
 #include <gtest/gtest.h>
 
 #include <filesystem>
-#include <nlohmann/json.hpp>
 #include <fstream>
+#include <nlohmann/json.hpp>
 #include <random>
 #include <sstream>
 
@@ -221,8 +221,8 @@ std::vector<std::string> lines_of(const std::string& text) {
 }
 
 TEST(CliOutput, JsonIsTheDefaultAndTextIsAShortSummary) {
-  const std::string prune = "prune --weights " + fixture("heads_gelu.safetensors") +
-                            " --tokens " + fixture("tokens_gelu.safetensors");
+  const std::string prune = "prune --weights " + fixture("heads_gelu.safetensors") + " --tokens " +
+                            fixture("tokens_gelu.safetensors");
   const CliRun plain = bfa_cli(prune);
   const CliRun json = bfa_cli(prune + " --format json");
   ASSERT_EQ(plain.status, 0) << plain.err;
@@ -235,8 +235,7 @@ TEST(CliOutput, JsonIsTheDefaultAndTextIsAShortSummary) {
   const std::size_t views = j["kept_per_view"].size();
   ASSERT_EQ(lines.size(), views + 4) << text.out;
   EXPECT_LT(text.out.size(), plain.out.size() / 4);
-  EXPECT_EQ(lines[0].rfind("K=" + std::to_string(j["K"].get<int>()) + " of N=", 0), 0u)
-      << lines[0];
+  EXPECT_EQ(lines[0].rfind("K=" + std::to_string(j["K"].get<int>()) + " of N=", 0), 0u) << lines[0];
   EXPECT_NE(lines[0].find("strategy bfapp"), std::string::npos);
   for (std::size_t v = 0; v < views; ++v) {
     std::istringstream row(lines[2 + v]);
@@ -324,8 +323,8 @@ TEST(CliOutput, SelectAndPruneWriteKeptIndicesAsI64OrCsv) {
   }
 
   // prune --output: pruned rows and kept (I64, no longer F64); .csv: the indices only.
-  const std::string prune = "prune --weights " + fixture("heads_gelu.safetensors") +
-                            " --tokens " + fixture("tokens_gelu.safetensors");
+  const std::string prune = "prune --weights " + fixture("heads_gelu.safetensors") + " --tokens " +
+                            fixture("tokens_gelu.safetensors");
   const std::string pt = tmp("out_pruned.safetensors"), pc = tmp("out_pruned.csv");
   r = bfa_cli(prune + " --output " + pt);
   ASSERT_EQ(r.status, 0) << r.err;

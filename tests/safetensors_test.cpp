@@ -310,9 +310,9 @@ TEST(SafetensorsRoundTripMisc, IndicesReadFromFloatFilesWhenIntegral) {
   w.add_matrix("bad", bad, {2}, Dtype::F32);
   const auto f = SafetensorsFile::from_memory(w.to_bytes(), "old.safetensors");
   EXPECT_EQ(f.indices("kept"), (std::vector<std::int64_t>{3, 0, 12}));
-  EXPECT_TRUE(throws_format_error([&] { f.indices("bad"); },
-                                  {"old.safetensors: tensor 'bad' (F32) holds 2.5 at element 1",
-                                   "not an index"}));
+  EXPECT_TRUE(throws_format_error(
+      [&] { f.indices("bad"); },
+      {"old.safetensors: tensor 'bad' (F32) holds 2.5 at element 1", "not an index"}));
   EXPECT_TRUE(throws_format_error([&] { f.indices("none"); }, {"old.safetensors", "'none'"}));
 }
 

@@ -695,7 +695,8 @@ TEST(Fit, EarlyStoppingFollowsTheHeldOutLoss) {
   Index best = 0;
   double best_loss = 0;
   for (const auto& r : all) {
-    if (best == 0 || r.heldout->aux_loss < best_loss) best = r.epoch, best_loss = r.heldout->aux_loss;
+    if (best == 0 || r.heldout->aux_loss < best_loss)
+      best = r.epoch, best_loss = r.heldout->aux_loss;
     EXPECT_EQ(r.best_epoch, best) << "epoch " << r.epoch;
     EXPECT_EQ(r.epochs_without_improvement, r.epoch - best) << "epoch " << r.epoch;
   }

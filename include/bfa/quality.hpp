@@ -44,8 +44,8 @@ struct SelectionCounts {
 
   /// Adds one frame's kept token indices (global, SPEC §1).
   /// @throws InvalidArgument when an index is outside [0, N).
-  void add_kept(const ViewLayout& layout, const std::vector<Index>& kept,
-                const float* patch_labels, const float* view_labels);
+  void add_kept(const ViewLayout& layout, const std::vector<Index>& kept, const float* patch_labels,
+                const float* view_labels);
   /// Adds one frame's strategy output: its kept indices, or its pooled rows.
   void add(const ViewLayout& layout, const StrategyResult& result, const float* patch_labels,
            const float* view_labels);

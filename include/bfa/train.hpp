@@ -822,8 +822,8 @@ std::vector<EpochReport> fit(Heads<Scalar>& heads, const Dataset<Scalar>& train,
   options.validate();
   train.validate(heads);
   if (heldout != nullptr) heldout->validate(heads);
-  BFA_CHECK(heldout != nullptr || !options.needs_heldout(),
-            "patience=", options.patience, " and keep_best=", options.keep_best ? "true" : "false",
+  BFA_CHECK(heldout != nullptr || !options.needs_heldout(), "patience=", options.patience,
+            " and keep_best=", options.keep_best ? "true" : "false",
             " judge epochs by the held-out loss, but no held-out set was given");
   const AuxLossWeights weights = options.loss_weights();
   const ViewLayout& layout = train.layout;

@@ -329,7 +329,8 @@ void run_train(const TrainArgs& a) {
       std::fprintf(stderr, "  held-out L_aux %.4f recall %.3f precision %.3f top-k %.3f views %.3f",
                    r.heldout->aux_loss, r.heldout->token_recall, r.heldout->token_precision,
                    r.heldout->topk_recall, r.heldout->view_accuracy);
-    if (o.needs_heldout()) std::fprintf(stderr, "  best %lld", static_cast<long long>(r.best_epoch));
+    if (o.needs_heldout())
+      std::fprintf(stderr, "  best %lld", static_cast<long long>(r.best_epoch));
     // With early stopping the epochs left are at most this many.
     std::fprintf(stderr, "  %s, %s%s left\n", duration_text(elapsed).c_str(),
                  o.patience > 0 && r.epoch < o.epochs ? "at most " : "",
@@ -342,7 +343,8 @@ void run_train(const TrainArgs& a) {
   const bool stopped = Index(history.size()) < o.epochs;
   if (!a.quiet && o.needs_heldout() && !history.empty()) {
     if (stopped)
-      std::fprintf(stderr, "bfa train: stopped after epoch %lld: %lld epochs without held-out "
+      std::fprintf(stderr,
+                   "bfa train: stopped after epoch %lld: %lld epochs without held-out "
                    "improvement (--patience %lld)",
                    static_cast<long long>(history.size()), static_cast<long long>(a.patience),
                    static_cast<long long>(a.patience));
@@ -378,9 +380,9 @@ void run_train(const TrainArgs& a) {
   j["train"] = metrics_json(evaluate(heads, train, o.loss_weights()));
   // With --keep-best the heads written are the best epoch's: report its held-out scores.
   const EpochReport* final_epoch =
-      history.empty() ? nullptr
-                      : &history[std::size_t(o.keep_best && best > 0 ? best - 1
-                                                                     : Index(history.size()) - 1)];
+      history.empty()
+          ? nullptr
+          : &history[std::size_t(o.keep_best && best > 0 ? best - 1 : Index(history.size()) - 1)];
   j["heldout"] = test.examples.empty()
                      ? nlohmann::json(nullptr)
                      : metrics_json(final_epoch ? *final_epoch->heldout

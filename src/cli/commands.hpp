@@ -127,7 +127,7 @@ void write_kept_file(const std::string& path, const ViewLayout& layout, const Ke
 struct KeptFile {
   std::string name;
   std::vector<Index> kept;
-  std::string grids;                              ///< "" when the file does not say
+  std::string grids;                                ///< "" when the file does not say
   std::vector<std::array<Index, 3>> csv_positions;  ///< CSV: view, row, col of each entry
 };
 KeptFile read_kept_file(const std::string& path);

@@ -33,8 +33,8 @@ const EpisodeLabels& pick_episode(const LabelsFile& labels, const EvalArgs& a) {
       for (const EpisodeLabels& e : labels.episodes)
         list += (list.empty() ? "" : ",") + std::to_string(e.episode);
       throw UsageError("--episode is needed: " + shown(a.labels, 300) + " holds " +
-                       std::to_string(labels.episodes.size()) + " episodes (" +
-                       shown(list, 200) + ")");
+                       std::to_string(labels.episodes.size()) + " episodes (" + shown(list, 200) +
+                       ")");
     }
     return labels.episodes.front();
   }
@@ -95,8 +95,7 @@ void eval_kept(const EvalArgs& a, const LabelsFile& labels) {
   if (frame < 0) {
     if (e.num_frames() != 1)
       throw UsageError("--frame is needed: episode " + std::to_string(e.episode) + " of " +
-                       shown(a.labels, 300) + " has " + std::to_string(e.num_frames()) +
-                       " frames");
+                       shown(a.labels, 300) + " has " + std::to_string(e.num_frames()) + " frames");
     frame = 0;
   }
   if (frame >= e.num_frames())
@@ -206,8 +205,7 @@ void add_eval(CLI::App& root) {
       "bfa demo reports them. Either one frame's kept indices (--kept, a file from select or "
       "prune --output) or a strategy run over every labelled frame (--features, --weights). "
       "Prints JSON, or with --format text a summary.");
-  cmd->add_option("--labels", a->labels, "labels file from bfa annotate (safetensors)")
-      ->required();
+  cmd->add_option("--labels", a->labels, "labels file from bfa annotate (safetensors)")->required();
   CLI::Option* kept = cmd->add_option(
       "--kept", a->kept,
       "kept indices of one frame: select/prune --output file (safetensors or .csv)");
@@ -219,10 +217,10 @@ void add_eval(CLI::App& root) {
                   "with --kept: the frame within the episode (default: 0 when it has one)")
       ->check(CLI::NonNegativeNumber)
       ->needs(kept);
-  CLI::Option* features = cmd->add_option(
-      "--features", a->features,
-      "features file (as for bfa train): the heads score every labelled frame")
-      ->excludes(kept);
+  CLI::Option* features =
+      cmd->add_option("--features", a->features,
+                      "features file (as for bfa train): the heads score every labelled frame")
+          ->excludes(kept);
   CLI::Option* weights =
       cmd->add_option("--weights", a->weights, "heads file (as for bfa prune), with --features")
           ->excludes(kept);
@@ -235,11 +233,12 @@ void add_eval(CLI::App& root) {
   add_format_option(*cmd, a->format);
   cmd->callback([a, sa, cmd] {
     if (a->kept.empty() && a->features.empty())
-      throw UsageError("bfa eval needs --kept FILE (one frame's selection) or --features FILE "
-                       "--weights FILE (a strategy on every labelled frame)");
+      throw UsageError(
+          "bfa eval needs --kept FILE (one frame's selection) or --features FILE "
+          "--weights FILE (a strategy on every labelled frame)");
     if (!a->kept.empty())
-      for (const char* name : {"--alpha", "--beta", "--eps", "--norm", "--no-saw", "--strategy",
-                               "--seed", "--strict"})
+      for (const char* name :
+           {"--alpha", "--beta", "--eps", "--norm", "--no-saw", "--strategy", "--seed", "--strict"})
         if (cmd->get_option(name)->count() > 0)
           throw UsageError(std::string(name) +
                            " configures a strategy run with --features/--weights; with --kept "

@@ -2,10 +2,10 @@
 // option, the text summary of a selection, and kept-indices files (safetensors or CSV,
 // docs/file-formats.md "Kept indices").
 #include <algorithm>
+#include <array>
 #include <cctype>
 #include <charconv>
 #include <cstdio>
-#include <array>
 #include <iostream>
 #include <sstream>
 
@@ -78,8 +78,8 @@ std::string summary_text(const ViewLayout& layout, const SelectionSummary& s) {
     char line[128];
     const std::string grid =
         std::to_string(layout.grid(v).rows) + "x" + std::to_string(layout.grid(v).cols);
-    const Index kept = std::size_t(v) < s.kept_per_view.size() ? s.kept_per_view[std::size_t(v)]
-                                                                : Index(0);
+    const Index kept =
+        std::size_t(v) < s.kept_per_view.size() ? s.kept_per_view[std::size_t(v)] : Index(0);
     const std::string inter =
         std::size_t(v) < s.inter.size() ? fixed(s.inter[std::size_t(v)], 4) : std::string("-");
     std::snprintf(line, sizeof line, "%-5lld %-8s %4lld  %s\n", static_cast<long long>(v),
@@ -169,9 +169,8 @@ KeptFile read_kept_file(const std::string& path) {
       if (line.empty()) continue;
       if (!header) {
         if (line.rfind(kCsvHeader, 0) != 0)
-          throw FormatError(file + ": line " + std::to_string(number) + " is '" +
-                            shown(line, 80) + "' but a kept-indices CSV starts with the header '" +
-                            kCsvHeader + "'");
+          throw FormatError(file + ": line " + std::to_string(number) + " is '" + shown(line, 80) +
+                            "' but a kept-indices CSV starts with the header '" + kCsvHeader + "'");
         header = true;
         continue;
       }
@@ -198,8 +197,9 @@ KeptFile read_kept_file(const std::string& path) {
       out.kept.push_back(v[0]);
       out.csv_positions.push_back({v[1], v[2], v[3]});
     }
-    if (!header) throw FormatError(file + ": empty file; a kept-indices CSV starts with '" +
-                                   std::string(kCsvHeader) + "'");
+    if (!header)
+      throw FormatError(file + ": empty file; a kept-indices CSV starts with '" +
+                        std::string(kCsvHeader) + "'");
     return out;
   }
   const io::SafetensorsFile f = io::SafetensorsFile::load(path);
@@ -230,12 +230,11 @@ void check_kept(const KeptFile& k, const ViewLayout& layout, const std::string& 
       const Index w = layout.grid(v).cols;
       const auto& p = k.csv_positions[i];
       if (p[0] != v || p[1] != local / w || p[2] != local % w)
-        throw FormatError(file + ": index " + std::to_string(g) + " is view " +
-                          std::to_string(v) + " row " + std::to_string(local / w) + " col " +
-                          std::to_string(local % w) + " in the grids of " +
-                          shown(layout_source, 300) + " (" + format_grids(layout) +
-                          ") but the file says view " + std::to_string(p[0]) + " row " +
-                          std::to_string(p[1]) + " col " + std::to_string(p[2]));
+        throw FormatError(
+            file + ": index " + std::to_string(g) + " is view " + std::to_string(v) + " row " +
+            std::to_string(local / w) + " col " + std::to_string(local % w) + " in the grids of " +
+            shown(layout_source, 300) + " (" + format_grids(layout) + ") but the file says view " +
+            std::to_string(p[0]) + " row " + std::to_string(p[1]) + " col " + std::to_string(p[2]));
     }
   }
 }

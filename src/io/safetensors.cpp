@@ -13,8 +13,8 @@
 
 #include <Eigen/Core>
 #include <algorithm>
-#include <cmath>
 #include <cerrno>
+#include <cmath>
 #include <cstdio>
 #include <cstring>
 #include <limits>
@@ -60,8 +60,9 @@ std::optional<Dtype> readable_dtype(std::string_view s) {
 /// The other dtype names of the format, so that a file using one is refused as
 /// "not supported" rather than as garbage.
 bool is_standard_dtype(std::string_view s) {
-  static constexpr const char* kNames[] = {
-      "BOOL", "U8",      "I8",      "I16",     "U16",     "I32",     "U32", "U64",  "F8_E4M3", "F8_E5M2", "F8_E8M0", "F6_E2M3", "F6_E3M2", "F4",  "C64"};
+  static constexpr const char* kNames[] = {"BOOL",    "U8",      "I8",      "I16",     "U16",
+                                           "I32",     "U32",     "U64",     "F8_E4M3", "F8_E5M2",
+                                           "F8_E8M0", "F6_E2M3", "F6_E3M2", "F4",      "C64"};
   return std::any_of(std::begin(kNames), std::end(kNames), [s](const char* n) { return s == n; });
 }
 
@@ -740,8 +741,8 @@ std::vector<std::int64_t> SafetensorsFile::indices(std::string_view name) const 
   for (std::size_t i = 0; i < out.size(); ++i) {
     const double x = v.at(static_cast<std::int64_t>(i));
     if (!(std::floor(x) == x && std::abs(x) <= kExact))
-      refuse(name_, "tensor '", shown(std::string(name)), "' (", dtype_name(v.dtype()),
-             ") holds ", x, " at element ", i, ", which is not an index (an integer)");
+      refuse(name_, "tensor '", shown(std::string(name)), "' (", dtype_name(v.dtype()), ") holds ",
+             x, " at element ", i, ", which is not an index (an integer)");
     out[i] = static_cast<std::int64_t>(x);
   }
   return out;
