@@ -9,7 +9,10 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdint>
 #include <cstdlib>
+#include <cstring>
+#include <limits>
 #include <random>
 #include <vector>
 
@@ -152,6 +155,264 @@ TEST(Dispatch, GeluIsTheSameOnEverySetAndCloseToTheDefinition) {
       for (std::size_t i = 0; i < n; ++i) ASSERT_EQ(got[i], want[i]) << "n " << n << " i " << i;
     }
   }
+}
+
+// The selection's linear passes (dispatch.hpp), each against its plain loop: lengths with
+// and without vector tails, keys with many ties, NaN and ±inf where the pass allows them;
+// outputs sized exactly as the contract says (so that ASan sees any write past them).
+std::uint64_t bits(double x) {
+  std::uint64_t b;
+  std::memcpy(&b, &x, sizeof b);
+  return b;
+}
+std::uint32_t bits(float x) {
+  std::uint32_t b;
+  std::memcpy(&b, &x, sizeof b);
+  return b;
+}
+
+// Keys drawn from `distinct` values (many ties when small), or continuous for 0.
+std::vector<double> tied_keys(std::mt19937_64& rng, Index n, int distinct) {
+  std::vector<double> k(static_cast<std::size_t>(n));
+  for (double& x : k)
+    x = distinct > 0 ? double(rng() % std::uint64_t(distinct)) * 0.25 - 1.0
+                     : double(rng() >> 11) * 0x1.0p-53 - 0.5;
+  return k;
+}
+
+const std::vector<Index> kLengths = {0, 1, 2, 3, 4, 5, 7, 8, 9, 15, 16, 17, 63, 64, 65, 256, 729};
+
+TEST(Dispatch, RankingPassesAreThePlainLoopsOnEverySet) {
+  std::mt19937_64 rng(31);
+  const double inf = std::numeric_limits<double>::infinity();
+  for (Isa isa : supported()) {
+    SCOPED_TRACE(to_string(isa));
+    ForcedIsa forced(isa);
+    const detail::Kernels& k = detail::kernels();
+    for (Index n : kLengths)
+      for (int distinct : {0, 3, 9}) {
+        SCOPED_TRACE(::testing::Message() << "n " << n << " distinct " << distinct);
+        const std::size_t un = std::size_t(n);
+        std::vector<double> r = tied_keys(rng, n, distinct);
+        // rank_keys: NaN (either sign) becomes −inf, everything else (±0, ±inf) stays.
+        for (std::size_t i = 0; i < un; ++i) {
+          if (i % 11 == 3) r[i] = std::numeric_limits<double>::quiet_NaN();
+          if (i % 13 == 5) r[i] = -std::numeric_limits<double>::quiet_NaN();
+          if (i % 17 == 7) r[i] = i % 2 ? inf : -inf;
+          if (i % 19 == 2) r[i] = -0.0;
+        }
+        std::vector<double> key(un);
+        k.rank_keys(r.data(), n, key.data());
+        for (std::size_t i = 0; i < un; ++i)
+          ASSERT_EQ(bits(key[i]), bits(std::isnan(r[i]) ? -inf : r[i])) << "i " << i;
+        // count_greater at a key (ties), between keys and past them all.
+        for (double t : {n ? key[un / 2] : 0.0, 0.1, inf, -inf}) {
+          Index want = 0;
+          for (double x : key) want += Index(x > t);
+          ASSERT_EQ(k.count_greater(key.data(), n, t), want) << "t " << t;
+        }
+        // gather and scaled_keys on random positions (with repeats).
+        std::vector<Index> idx(un);
+        for (Index& i : idx) i = Index(rng() % std::uint64_t(std::max<Index>(n, 1)));
+        if (n > 0) {
+          std::vector<double> got(un);
+          k.gather(key.data(), idx.data(), n, got.data());
+          for (std::size_t j = 0; j < un; ++j) ASSERT_EQ(bits(got[j]), bits(key[std::size_t(idx[j])]));
+          std::vector<double> fin = tied_keys(rng, n, distinct);
+          fin[0] = std::numeric_limits<double>::quiet_NaN();
+          for (double scale : {0.75, -1.5}) {
+            std::vector<double> want(un);
+            double want_max = 0.0;
+            for (std::size_t j = 0; j < un; ++j) {
+              want[j] = detail::rank_key(scale * fin[std::size_t(idx[j])]);
+              want_max = std::max(want_max, std::abs(want[j]));
+            }
+            const double got_max = k.scaled_keys(fin.data(), idx.data(), n, scale, got.data());
+            ASSERT_EQ(got_max, want_max);
+            for (std::size_t j = 0; j < un; ++j) ASSERT_EQ(bits(got[j]), bits(want[j])) << "j " << j;
+          }
+        }
+        // split_band and take_winners on finite keys, thresholds at a key (ties).
+        std::vector<double> fk = tied_keys(rng, n, distinct);
+        for (int trial = 0; trial < 4 && n > 0; ++trial) {
+          const double t = fk[std::size_t(rng() % un)];
+          const double w = trial == 0 ? 0.0 : 0.3 * trial;
+          std::vector<double> want_key = fk, got_key = fk;
+          std::vector<Index> want_band, got_band(un);
+          Index want_above = 0;
+          for (std::size_t i = 0; i < un; ++i) {
+            const double x = want_key[i];
+            if (x <= t + w && x >= t - w) want_band.push_back(Index(i));
+            want_key[i] = x > t + w ? inf : (x <= t + w && x >= t - w) ? x : -inf;
+            want_above += Index(want_key[i] == inf);
+          }
+          Index got_above = -1;
+          const Index nb = k.split_band(got_key.data(), n, t + w, t - w, got_band.data(), &got_above);
+          ASSERT_EQ(nb, Index(want_band.size()));
+          ASSERT_EQ(got_above, want_above);
+          got_band.resize(std::size_t(nb));
+          ASSERT_EQ(got_band, want_band);
+          for (std::size_t i = 0; i < un; ++i) ASSERT_EQ(bits(got_key[i]), bits(want_key[i]));
+          Index equal = 0;
+          for (double x : fk) equal += Index(x == t);
+          for (Index equal_left : {Index(0), Index(1), equal / 2, equal, equal + 3}) {
+            const Index base = Index(rng() % 1000);
+            std::vector<Index> want, got(un);
+            Index left = equal_left;
+            for (std::size_t i = 0; i < un; ++i)
+              if (fk[i] > t || (fk[i] == t && left-- > 0)) want.push_back(base + Index(i));
+            const Index c = k.take_winners(fk.data(), n, t, equal_left, base, got.data());
+            ASSERT_EQ(c, Index(want.size())) << "equal_left " << equal_left;
+            got.resize(std::size_t(c));
+            ASSERT_EQ(got, want) << "equal_left " << equal_left;
+          }
+        }
+      }
+  }
+}
+
+TEST(Dispatch, RankingPassesOnHandWorkedCases) {
+  for (Isa isa : supported()) {
+    SCOPED_TRACE(to_string(isa));
+    ForcedIsa forced(isa);
+    const detail::Kernels& k = detail::kernels();
+    // Ties at the threshold: the first two equal keys win, after every greater one.
+    const std::vector<double> key = {3, 1, 3, 2, 3, 4, 3, 0, 3};
+    std::vector<Index> out(key.size());
+    ASSERT_EQ(k.take_winners(key.data(), 9, 3.0, 2, 10, out.data()), 3);
+    EXPECT_EQ(std::vector<Index>(out.begin(), out.begin() + 3), (std::vector<Index>{10, 12, 15}));
+    ASSERT_EQ(k.take_winners(key.data(), 9, 3.0, 0, 0, out.data()), 1);
+    EXPECT_EQ(out[0], 5);
+    EXPECT_EQ(k.count_greater(key.data(), 9, 2.0), 6);
+    // The band [1, 3]: 4 above it, 0 below it.
+    std::vector<double> b = key;
+    std::vector<Index> band(b.size());
+    Index above = 0;
+    ASSERT_EQ(k.split_band(b.data(), 9, 3.0, 1.0, band.data(), &above), 7);
+    EXPECT_EQ(above, 1);
+    EXPECT_EQ(std::vector<Index>(band.begin(), band.begin() + 7),
+              (std::vector<Index>{0, 1, 2, 3, 4, 6, 8}));
+    const double inf = std::numeric_limits<double>::infinity();
+    EXPECT_EQ(b, (std::vector<double>{3, 1, 3, 2, 3, inf, 3, -inf, 3}));
+    // Extremes of a float row: at or beyond either bound.
+    const std::vector<float> x = {0.5f, 1.0f, -1.0f, 0.25f, 2.0f, 0.0f, -0.5f};
+    std::vector<Index> ext(x.size() + 1);
+    ASSERT_EQ(k.outside(x.data(), 7, 1.0, -0.5, 100, ext.data()), 4);
+    EXPECT_EQ(std::vector<Index>(ext.begin(), ext.begin() + 4),
+              (std::vector<Index>{101, 102, 104, 106}));
+    double mn = 0, mx = 0;
+    std::vector<double> r(x.size());
+    k.widen_range(x.data(), 7, r.data(), &mn, &mx);
+    EXPECT_EQ(mn, -1.0);
+    EXPECT_EQ(mx, 2.0);
+    EXPECT_EQ(k.abs_max_float(x.data(), 7), 2.0);
+    std::vector<double> y = {1.0, 2.0, 4.0};
+    k.shift_divide(y.data(), 3, 1.0, 2.0, true);
+    EXPECT_EQ(y, (std::vector<double>{0.0, 0.5, 1.5}));
+  }
+}
+
+TEST(Dispatch, ConversionPassesAreThePlainLoopsOnEverySet) {
+  std::mt19937_64 rng(37);
+  std::uniform_real_distribution<double> wide(-3.0, 3.0);
+  for (Isa isa : supported()) {
+    SCOPED_TRACE(to_string(isa));
+    ForcedIsa forced(isa);
+    const detail::Kernels& k = detail::kernels();
+    for (Index n : kLengths) {
+      SCOPED_TRACE(::testing::Message() << "n " << n);
+      const std::size_t un = std::size_t(n);
+      // Doubles that round to float (and subnormal floats, −0), floats with ties.
+      std::vector<double> d(un);
+      for (std::size_t i = 0; i < un; ++i)
+        d[i] = i % 7 == 1 ? 1e-42 * wide(rng) : i % 9 == 4 ? -0.0 : std::ldexp(wide(rng), int(rng() % 40) - 20);
+      std::vector<float> f(un), got_f(un);
+      for (std::size_t i = 0; i < un; ++i) f[i] = float(std::round(wide(rng) * 4.0) / 4.0);
+      k.narrow(d.data(), n, got_f.data());
+      for (std::size_t i = 0; i < un; ++i) ASSERT_EQ(bits(got_f[i]), bits(float(d[i]))) << "i " << i;
+      std::vector<double> s(un);
+      ASSERT_TRUE(k.widen_finite(f.data(), n, s.data()));
+      for (std::size_t i = 0; i < un; ++i) ASSERT_EQ(bits(s[i]), bits(double(f[i])));
+      for (float bad : {std::numeric_limits<float>::infinity(), -std::numeric_limits<float>::infinity(),
+                        std::numeric_limits<float>::quiet_NaN()})
+        for (std::size_t at : {std::size_t(0), un / 2, un - 1}) {
+          if (n == 0) break;
+          std::vector<float> g = f;
+          g[at] = bad;
+          EXPECT_FALSE(k.widen_finite(g.data(), n, s.data())) << "at " << at;
+        }
+      if (n == 0) continue;
+      double want_abs = 0.0, want_lo = double(f[0]), want_hi = double(f[0]);
+      for (float x : f) {
+        want_abs = std::max(want_abs, std::abs(double(x)));
+        want_lo = std::min(want_lo, double(x));
+        want_hi = std::max(want_hi, double(x));
+      }
+      EXPECT_EQ(k.abs_max_float(f.data(), n), want_abs);
+      double lo = 0, hi = 0;
+      std::vector<double> r(un);
+      k.widen_range(f.data(), n, r.data(), &lo, &hi);
+      EXPECT_EQ(lo, want_lo);
+      EXPECT_EQ(hi, want_hi);
+      for (std::size_t i = 0; i < un; ++i) ASSERT_EQ(bits(r[i]), bits(double(f[i])));
+      // outside: bounds at a value (ties), and the normalisations' divisions.
+      const double top = double(f[rng() % un]), bottom = top - 1.0;
+      std::vector<Index> want_ext, got_ext(un + 1);
+      for (std::size_t i = 0; i < un; ++i)
+        if (double(f[i]) >= top || double(f[i]) <= bottom) want_ext.push_back(Index(i) + 7);
+      const Index c = k.outside(f.data(), n, top, bottom, 7, got_ext.data());
+      got_ext.resize(std::size_t(c));
+      ASSERT_EQ(got_ext, want_ext);
+      for (bool subtract : {true, false}) {
+        std::vector<double> got = d, want = d;
+        const double mn = -0.75, range = 3.1;
+        for (double& x : want) x = subtract ? (x - mn) / range : x / range;
+        k.shift_divide(got.data(), n, mn, range, subtract);
+        for (std::size_t i = 0; i < un; ++i) ASSERT_EQ(bits(got[i]), bits(want[i])) << "i " << i;
+      }
+    }
+  }
+}
+
+// The whole selection on tied scores (a few distinct S_intra values, so the SAW sums and
+// their normalised values tie as well), every set. Without SAW against the naive SPEC
+// implementation (no sum, so no rounding to differ in); with SAW against Selector<double>
+// on the baseline set, whose double sums are the contract's (the float pass must give
+// its indices bit for bit, ties included).
+TEST(Dispatch, TiedScoresKeepTheSameIndicesOnEverySet) {
+  std::mt19937_64 rng(41);
+  const std::vector<ViewLayout> layouts = {ViewLayout::uniform(3, 16, 16),
+                                           ViewLayout({{5, 7}, {9, 9}, {1, 13}})};
+  for (const ViewLayout& layout : layouts)
+    for (int distinct : {1, 2, 5}) {
+      SCOPED_TRACE(::testing::Message() << "distinct " << distinct);
+      std::vector<float> intra(std::size_t(layout.num_tokens()));
+      for (float& x : intra) x = float(rng() % std::uint64_t(distinct)) * 0.25f;
+      const std::vector<float> inter = {0.5f, 0.5f, 0.25f};
+      const std::vector<double> intra_d(intra.begin(), intra.end()),
+          inter_d(inter.begin(), inter.end());
+      SelectionOptions with_saw, without;
+      without.saw.enabled = false;
+      const auto want_plain = oracle::select(layout, intra_d, inter_d,
+                                             default_alpha(layout.num_views()), without.beta, false);
+      std::vector<Index> want_saw;
+      {
+        ForcedIsa forced(Isa::baseline);
+        Selector<double> ref(layout, with_saw);
+        want_saw = ref.select(intra_d.data(), inter_d.data()).kept;
+      }
+      for (Isa isa : supported()) {
+        SCOPED_TRACE(to_string(isa));
+        ForcedIsa forced(isa);
+        Selector<float> plain(layout, without), refined(layout, with_saw);
+        const Selection got = plain.select(intra.data(), inter.data());
+        ASSERT_EQ(got.kept, want_plain.kept);
+        ASSERT_EQ(got.kept_per_view, want_plain.kept_per_view);
+        ASSERT_EQ(refined.select(intra.data(), inter.data()).kept, want_saw);
+        Selector<double> ref(layout, with_saw);
+        ASSERT_EQ(ref.select(intra_d.data(), inter_d.data()).kept, want_saw);
+      }
+    }
 }
 
 TEST(Dispatch, TheForcedSetIsTheActiveOneAndUnknownSetsAreRefused) {

@@ -70,7 +70,7 @@ class HierarchicalSelector {
   /// @param beta   global drop ratio in [0, 1)
   /// @throws InvalidArgument for ratios out of range, a wrong number of ratios, or K = 0.
   HierarchicalSelector(const ViewLayout& layout, std::vector<double> alpha, double beta)
-      : layout_(layout), beta_(beta) {
+      : layout_(layout), beta_(beta), kernels_(&detail::kernels()) {
     const Index V = layout.num_views();
     if (alpha.empty()) alpha = default_alpha(V);
     BFA_CHECK(Index(alpha.size()) == 1 || Index(alpha.size()) == V, "alpha has ", alpha.size(),
@@ -140,39 +140,23 @@ class HierarchicalSelector {
     Index m = 0;
     for (Index v = 0; v < V; ++v) {
       const Index off = layout_.offset(v), n = layout_.view_size(v), keep = local_keep(v);
-      const double* r = refined + off;
       double* key = key_.data();
-      for (Index i = 0; i < n; ++i) key[i] = detail::rank_key(r[i]);
+      kernels_->rank_keys(refined + off, n, key);
       Index* out = survivor_.data() + m;
       const Index got = keep_best(key, n, keep, off, out);
       BFA_ASSERT(got == keep);
-      for (Index j = 0; j < got; ++j)
-        global_key_[std::size_t(m + j)] = detail::rank_key(inter[v] * refined[out[j]]);
+      kernels_->scaled_keys(refined, out, got, inter[v], global_key_.data() + m);
       m += got;
       survivor_end_[std::size_t(v)] = m;
     }
     // Global stage over the M survivors, by (S_inter·Ŝ desc, index asc). The survivors
     // are ascending, so a position among them orders as its global index does.
     const double threshold = kth_largest(global_key_.data(), m, k_);
-    Index above = 0;
-    for (Index j = 0; j < m; ++j) above += global_key_[std::size_t(j)] > threshold;
-    Index equal_left = k_ - above, c = 0, begin = 0;
-    for (Index v = 0; v < V; ++v) {
-      const Index end = survivor_end_[std::size_t(v)];
-      Index count = 0;
-      // Branch-free (which keys win is data, not a pattern): every index is written and
-      // only a winner advances; once `kept` is full the writes go to a spill.
-      Index spill = 0;
-      for (Index j = begin; j < end; ++j) {
-        *(c < k_ ? kept + c : &spill) = survivor_[std::size_t(j)];
-        const Index win = Index(wins(global_key_[std::size_t(j)], threshold, equal_left));
-        c += win;
-        count += win;
-      }
-      kept_per_view[v] = count;
-      begin = end;
-    }
+    const Index above = kernels_->count_greater(global_key_.data(), m, threshold);
+    Index* chosen = band_.data();  // the winners' positions among the survivors, ascending
+    const Index c = kernels_->take_winners(global_key_.data(), m, threshold, k_ - above, 0, chosen);
     BFA_ASSERT(c == k_);
+    write_kept(chosen, c, kept, kept_per_view);
   }
 
   /// The same selection from approximate Ŝ, recomputing only what the approximation
@@ -216,16 +200,15 @@ class HierarchicalSelector {
     double ef = 0.0, fmax = 0.0;
     for (Index v = 0, j = 0; v < V; ++v) {
       ef = std::max(ef, std::abs(inter[v]) * err[v]);
-      for (; j < survivor_end_[std::size_t(v)]; ++j) {
-        const double f = detail::rank_key(inter[v] * refined[survivor_[std::size_t(j)]]);
-        global_key_[std::size_t(j)] = f;
-        fmax = std::max(fmax, std::abs(f));
-      }
+      const Index end = survivor_end_[std::size_t(v)];
+      fmax = std::max(fmax, kernels_->scaled_keys(refined, survivor_.data() + j, end - j, inter[v],
+                                                  global_key_.data() + j));
+      j = end;
     }
     const double w = 2.5 * (ef + 4.0 * std::numeric_limits<double>::epsilon() * fmax);
     Index* chosen = band_.data();  // survivors' positions that win, ascending
     const Index c =
-        top_refining(global_key_.data(), m, k_, w, chosen, [&](const Index* pos, Index count) {
+        top_refining(global_key_.data(), m, k_, w, 0, chosen, [&](const Index* pos, Index count) {
           for (Index j = 0; j < count; ++j)
             band_index_[std::size_t(j)] = survivor_[std::size_t(pos[j])];
           refine(band_index_.data(), count);
@@ -236,8 +219,14 @@ class HierarchicalSelector {
           }
         });
     BFA_ASSERT(c == k_);
+    write_kept(chosen, c, kept, kept_per_view);
+  }
+
+ private:
+  // kept[q] = the survivor at position chosen[q] (ascending), and the count per view.
+  void write_kept(const Index* chosen, Index c, Index* kept, Index* kept_per_view) const noexcept {
     Index q = 0;
-    for (Index v = 0; v < V; ++v) {
+    for (Index v = 0; v < layout_.num_views(); ++v) {
       const Index end = survivor_end_[std::size_t(v)];
       Index count = 0;
       for (; q < c && chosen[q] < end; ++q, ++count) kept[q] = survivor_[std::size_t(chosen[q])];
@@ -245,13 +234,12 @@ class HierarchicalSelector {
     }
   }
 
- private:
   // The k-th largest of key[0..n) (1 <= k <= n), from a selection on a copy.
   double kth_largest(const double* key, Index n, Index k) noexcept {
     if (k == n) return *std::min_element(key, key + n);
     double* tmp = scratch_.data();
     std::copy(key, key + n, tmp);
-    return detail::kth_largest(tmp, n, k, scratch_b_.data(), scratch_c_.data());
+    return detail::kth_largest(*kernels_, tmp, n, k, scratch_b_.data(), scratch_c_.data());
   }
 
   // Writes the global indices (base + i) of the k best of key[0..n), ascending, to out;
@@ -263,28 +251,9 @@ class HierarchicalSelector {
       return n;
     }
     const double threshold = kth_largest(key, n, k);
-    Index above = 0;
-    for (Index i = 0; i < n; ++i) above += key[i] > threshold;
-    // Branch-free: every index is written, a winner advances (k < n, so out[k] exists:
-    // out has room for the view's n).
-    Index equal_left = k - above, c = 0;
-    for (Index i = 0; i < n; ++i) {
-      out[c] = base + i;
-      c += Index(wins(key[i], threshold, equal_left));
-    }
-    return c;
-  }
-
-  // In a pass in ascending index order: a key above the threshold is kept, and so are
-  // the first `equal_left` keys equal to it. (Written with branches: a branch-free form
-  // chains every key through equal_left and measured 10-30% slower.)
-  static bool wins(double key, double threshold, Index& equal_left) noexcept {
-    if (key > threshold) return true;
-    if (key == threshold && equal_left > 0) {
-      --equal_left;
-      return true;
-    }
-    return false;
+    const Index above = kernels_->count_greater(key, n, threshold);
+    // out has room for the view's n
+    return kernels_->take_winners(key, n, threshold, k - above, base, out);
   }
 
   // The local stage of one view under select_refining: rank keys of r[0..n), the band
@@ -298,61 +267,42 @@ class HierarchicalSelector {
       return n;
     }
     double* key = key_.data();
-    for (Index i = 0; i < n; ++i) key[i] = detail::rank_key(r[i]);
-    Index* chosen = band_.data();
-    const Index c = top_refining(key, n, k, w, chosen, [&](const Index* pos, Index count) {
+    kernels_->rank_keys(r, n, key);
+    return top_refining(key, n, k, w, base, out, [&](const Index* pos, Index count) {
       for (Index j = 0; j < count; ++j) band_index_[std::size_t(j)] = base + pos[j];
       refine(band_index_.data(), count);
       for (Index j = 0; j < count; ++j) key[pos[j]] = detail::rank_key(r[pos[j]]);
     });
-    for (Index j = 0; j < c; ++j) out[j] = base + chosen[j];
-    return c;
   }
 
-  // Positions of the k best of key[0..n) (1 <= k <= n) by (key desc, position asc),
-  // ascending, into `chosen`; `refine(pos, count)` makes the keys at the listed positions
+  // Positions (plus base) of the k best of key[0..n) (1 <= k <= n) by (key desc, position
+  // asc), ascending, into `chosen` (room for n); `refine(pos, count)` makes the keys at the listed positions
   // exact. Keys more than w above the approximate k-th largest T win, keys more than w
   // below lose; the band between is ranked on exact keys. In place, the winners become
   // +inf and the losers −inf, so one pass with the band's own threshold keeps the k.
   // Overwrites key; `chosen` may not alias band_pos_ or band_key_.
   template <class Refine>
-  Index top_refining(double* key, Index n, Index k, double w, Index* chosen,
+  Index top_refining(double* key, Index n, Index k, double w, Index base, Index* chosen,
                      Refine&& refine) noexcept {
     if (k >= n) {
-      for (Index i = 0; i < n; ++i) chosen[i] = i;
+      for (Index i = 0; i < n; ++i) chosen[i] = base + i;
       return n;
     }
-    constexpr double inf = std::numeric_limits<double>::infinity();
     const double t = kth_largest(key, n, k);
-    const double top = t + w, bottom = t - w;
     Index* band = band_pos_.data();
-    Index nb = 0;
-    for (Index i = 0; i < n; ++i) {  // branch-free: which side a key falls on is data
-      const double x = key[i];
-      const bool in = x <= top && x >= bottom;
-      band[nb] = i;
-      nb += Index(in);
-      key[i] = x > top ? inf : in ? x : -inf;
-    }
+    Index above = 0;
+    const Index nb = kernels_->split_band(key, n, t + w, t - w, band, &above);
     // The band's keys are finite (so are all keys, see select_refining): the winners
     // outside it are the +inf ones, and the band supplies the rest by its own threshold.
     // When the band's every key wins, their exact values change nothing.
-    Index above = 0;
-    for (Index i = 0; i < n; ++i) above += Index(key[i] == inf);
     const Index need = k - above;
     BFA_ASSERT(need >= 1 && need <= nb);
     if (w > 0.0 && need < nb) refine(static_cast<const Index*>(band), nb);
     double* bkey = band_key_.data();
-    for (Index j = 0; j < nb; ++j) bkey[j] = key[band[j]];
+    kernels_->gather(key, band, nb, bkey);
     const double t2 = kth_largest(bkey, nb, need);
-    Index above2 = 0;
-    for (Index j = 0; j < nb; ++j) above2 += Index(bkey[j] > t2);
-    Index equal_left = need - above2, c = 0;
-    for (Index i = 0; i < n; ++i) {
-      chosen[c] = i;
-      c += Index(wins(key[i], t2, equal_left));
-    }
-    return c;
+    const Index above2 = kernels_->count_greater(bkey, nb, t2);
+    return kernels_->take_winners(key, n, t2, need - above2, base, chosen);
   }
 
   ViewLayout layout_;
@@ -372,6 +322,7 @@ class HierarchicalSelector {
   std::vector<Index> band_;                    // the positions a stage keeps
   std::vector<Index> band_index_;              // global indices handed to `refine`
   detail::UseFlag busy_;                       // held by the running select
+  const detail::Kernels* kernels_ = nullptr;   // the kernel set chosen at configuration
 };
 
 /// Options of the BFA++ selection from scores.
@@ -399,7 +350,8 @@ class Selector {
         selector_(layout, options.alpha, options.beta),
         s_(std::size_t(layout.num_tokens())),
         refined_(std::size_t(layout.num_tokens())),
-        inter_(std::size_t(layout.num_views())) {
+        inter_(std::size_t(layout.num_views())),
+        kernels_(&detail::kernels()) {
     if constexpr (kFloatPass) {
       if (options.saw.enabled) {
         const std::size_t n = std::size_t(layout.num_tokens()), v = std::size_t(layout.num_views());
@@ -457,10 +409,16 @@ class Selector {
     Index replaced = 0;
     const Index N = layout().num_tokens(), V = layout().num_views();
     using Array = Eigen::Array<Scalar, Eigen::Dynamic, 1>;
-    const Eigen::Map<const Array> in(intra, N);
-    if (BFA_LIKELY(in.allFinite())) {  // vectorised check and copies
-      Eigen::Map<Eigen::ArrayXd>(s_.data(), N) = in.template cast<double>();
-      Eigen::Map<Array>(out.intra.data(), N) = in;
+    bool finite;
+    if constexpr (kFloatPass) {
+      finite = kernels_->widen_finite(intra, N, s_.data());
+    } else {
+      const Eigen::Map<const Array> in(intra, N);
+      finite = in.allFinite();
+      if (finite) Eigen::Map<Eigen::ArrayXd>(s_.data(), N) = in.template cast<double>();
+    }
+    if (BFA_LIKELY(finite)) {
+      std::copy(intra, intra + N, out.intra.data());
     } else {
       for (Index g = 0; g < N; ++g) {
         double x = double(intra[g]);
@@ -489,8 +447,10 @@ class Selector {
       selector_.select(detail::kUnguarded, refined_.data(), inter_.data(), out.kept.data(),
                        out.kept_per_view.data());
     }
-    Eigen::Map<Array>(out.refined.data(), N) =
-        Eigen::Map<const Eigen::ArrayXd>(refined_.data(), N).template cast<Scalar>();
+    if constexpr (kFloatPass)
+      kernels_->narrow(refined_.data(), N, out.refined.data());
+    else
+      std::copy(refined_.begin(), refined_.end(), out.refined.begin());
     out.replaced_nonfinite = replaced;
   }
 
@@ -526,12 +486,10 @@ class Selector {
       }
       const ViewLayout& L = layout();
       const Index V = L.num_views();
-      using ArrayF = Eigen::Array<float, Eigen::Dynamic, 1>;
-      using ArrayD = Eigen::Array<double, Eigen::Dynamic, 1>;
+      const detail::Kernels& K = *kernels_;
       for (Index v = 0; v < V; ++v) {
         const Index off = L.offset(v), n = L.view_size(v);
-        const double m =
-            double(Eigen::Map<const ArrayF>(out.intra.data() + off, n).abs().maxCoeff());
+        const double m = K.abs_max_float(out.intra.data() + off, n);
         if (!(m * saw_.max_kernel_sum(v) < 1e36)) {
           recomputed_ = L.num_tokens();
           return false;
@@ -544,13 +502,12 @@ class Selector {
       // exact (ensure_extremes), or at once where the float range is too narrow to bound.
       for (Index v = 0; v < V; ++v) {
         const Index off = L.offset(v), n = L.view_size(v);
-        const Eigen::Map<const ArrayF> rf(rf_.data() + off, n);
         double* r = refined_.data() + off;
-        Eigen::Map<ArrayD>(r, n) = rf.template cast<double>();
+        double a, b;
+        K.widen_range(rf_.data() + off, n, r, &a, &b);
         std::fill(exact_.begin() + off, exact_.begin() + off + n, 0);
         const double e = bound_[std::size_t(v)];
         known_[std::size_t(v)] = 0;
-        const double a = double(rf.minCoeff()), b = double(rf.maxCoeff());
         flo_[std::size_t(v)] = a;
         fhi_[std::size_t(v)] = b;
         const Normalization mode = options_.saw.normalization;
@@ -562,7 +519,7 @@ class Selector {
           normalize_exactly(v, r, n);
           err_[std::size_t(v)] = normalized_error(v, e);
         } else {
-          normalize(mode, r, n, a, b);  // not narrow: a < b, b > 0
+          normalize(K, mode, r, n, a, b);  // not narrow: a < b, b > 0
           err_[std::size_t(v)] = approximate_normalized_error(mode, a, b, e);
         }
       }
@@ -583,12 +540,7 @@ class Selector {
     const Index off = L.offset(v), n = L.view_size(v);
     const double e = bound_[std::size_t(v)];
     const double top = fhi_[std::size_t(v)] - 2.0 * e, bottom = flo_[std::size_t(v)] + 2.0 * e;
-    const float* rf = rf_.data() + off;
-    Index c = 0;
-    for (Index i = 0; i < n; ++i) {  // branch-free
-      extremes_[std::size_t(c)] = off + i;
-      c += Index((double(rf[i]) >= top) | (double(rf[i]) <= bottom));
-    }
+    const Index c = kernels_->outside(rf_.data() + off, n, top, bottom, off, extremes_.data());
     saw_.exact_weights(s_.data(), extremes_.data(), c, extreme_r_.data());
     double mn = std::numeric_limits<double>::infinity(), mx = -mn;
     for (Index j = 0; j < c; ++j) {
@@ -724,6 +676,7 @@ class Selector {
   std::vector<unsigned char> known_;       // per view: lo_ and hi_ are known this call
   std::vector<double> err_;                // per view: bound on |Ŝ − exact Ŝ|
   detail::UseFlag busy_;                   // held by the running select
+  const detail::Kernels* kernels_ = nullptr;  // the kernel set chosen at configuration
 };
 
 extern template class Selector<float>;

@@ -101,24 +101,34 @@ inline double normalized_value(Normalization mode, double x, double mn, double m
 }
 
 /// Normalises r[0..n) in place with the view's extremes mn and mx already known: the
-/// same bits as `normalized_value` per entry.
-inline void normalize(Normalization mode, double* r, Index n, double mn, double mx) noexcept {
+/// same bits as `normalized_value` per entry (the division by kernel set `k`).
+inline void normalize(const detail::Kernels& k, Normalization mode, double* r, Index n, double mn,
+                      double mx) noexcept {
   if (mode == Normalization::none) return;
   if (mode == Normalization::minmax ? !(mx > mn) : !(mx > 0.0)) {
     std::fill(r, r + n, 1.0);
   } else if (mode == Normalization::minmax) {
-    const double range = mx - mn;
-    for (Index i = 0; i < n; ++i) r[i] = (r[i] - mn) / range;
+    k.shift_divide(r, n, mn, mx - mn, true);
   } else {
-    for (Index i = 0; i < n; ++i) r[i] = r[i] / mx;
+    k.shift_divide(r, n, 0.0, mx, false);
   }
 }
 
-/// Normalises r[0..n) in place as SPEC §3 says.
-inline void normalize(Normalization mode, double* r, Index n) noexcept {
+/// `normalize` with the active kernel set.
+inline void normalize(Normalization mode, double* r, Index n, double mn, double mx) {
+  normalize(detail::kernels(), mode, r, n, mn, mx);
+}
+
+/// Normalises r[0..n) in place as SPEC §3 says (the division by kernel set `k`).
+inline void normalize(const detail::Kernels& k, Normalization mode, double* r, Index n) noexcept {
   if (n == 0 || mode == Normalization::none) return;
   const auto [lo, hi] = std::minmax_element(r, r + n);
-  normalize(mode, r, n, *lo, *hi);
+  normalize(k, mode, r, n, *lo, *hi);
+}
+
+/// `normalize` with the active kernel set.
+inline void normalize(Normalization mode, double* r, Index n) {
+  normalize(detail::kernels(), mode, r, n);
 }
 
 /// The SAW operator of one layout, with its grid-only kernels precomputed.
@@ -176,7 +186,7 @@ class SpatialWeighting {
     for (Index v = 0; v < layout_.num_views(); ++v) {
       const Index off = layout_.offset(v), n = layout_.view_size(v);
       if (!options_.enabled) std::copy(s + off, s + off + n, refined + off);
-      normalize(options_.normalization, refined + off, n);
+      normalize(*kernels_, options_.normalization, refined + off, n);
     }
   }
 

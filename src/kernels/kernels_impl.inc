@@ -231,9 +231,76 @@ void saw_exact(const double* mirror, KIndex rows, KIndex cols, const double* con
     exact_block<1>(mirror, rows, cols, src, tr, tc, count, out);
 }
 
+typedef long long VL __attribute__((vector_size(kBytes)));
+typedef float VFH __attribute__((vector_size(kBytes / 2)));  // as many floats as VD lanes
+constexpr KIndex kLanesD = Vec<double>::lanes;
+
+inline VD load_d(const double* p) {
+  VD v;
+  __builtin_memcpy(&v, p, sizeof v);
+  return v;
+}
+inline void store_d(double* p, VD v) {
+  __builtin_memcpy(p, &v, sizeof v);
+}
+inline VD load_widened(const float* p) {
+  VFH h;
+  __builtin_memcpy(&h, p, sizeof h);
+  return __builtin_convertvector(h, VD);
+}
+inline double lane_min(VD v) {
+  double m = v[0];
+  for (int j = 1; j < kLanesD; ++j) m = v[j] < m ? v[j] : m;
+  return m;
+}
+inline double lane_max(VD v) {
+  double m = v[0];
+  for (int j = 1; j < kLanesD; ++j) m = v[j] > m ? v[j] : m;
+  return m;
+}
+inline KIndex lane_sum(VL v) {
+  long long s = 0;
+  for (int j = 0; j < kLanesD; ++j) s += v[j];
+  return KIndex(s);
+}
+
+#if defined(__AVX2__)
+// For each 4-bit mask, the 32-bit lane permutation that moves the masked 64-bit lanes
+// to the front, in order (_mm256_permutevar8x32_epi32).
+struct PackTable {
+  int lanes[16][8];
+};
+constexpr PackTable make_pack_table() {
+  PackTable t{};
+  for (int m = 0; m < 16; ++m) {
+    int c = 0;
+    for (int j = 0; j < 4; ++j)
+      if ((m >> j) & 1) {
+        t.lanes[m][2 * c] = 2 * j;
+        t.lanes[m][2 * c + 1] = 2 * j + 1;
+        ++c;
+      }
+    for (; c < 4; ++c) t.lanes[m][2 * c] = 0, t.lanes[m][2 * c + 1] = 1;
+  }
+  return t;
+}
+alignas(32) constexpr PackTable kPack = make_pack_table();
+
+// Stores the masked lanes of v (in order) at p, all four lanes written; returns how many.
+inline KIndex pack_store(KIndex* p, __m256i v, int mask) {
+  const __m256i perm = _mm256_load_si256(reinterpret_cast<const __m256i*>(kPack.lanes[mask]));
+  _mm256_storeu_si256(reinterpret_cast<__m256i*>(p), _mm256_permutevar8x32_epi32(v, perm));
+  return KIndex(__builtin_popcount(unsigned(mask)));
+}
+inline __m256d pack_d(__m256d v, int mask) {
+  const __m256i perm = _mm256_load_si256(reinterpret_cast<const __m256i*>(kPack.lanes[mask]));
+  return _mm256_castsi256_pd(_mm256_permutevar8x32_epi32(_mm256_castpd_si256(v), perm));
+}
+#endif
+
 // Quickselect rounds with a three-way partition: the keys greater than the pivot and
-// those less than it compressed 8 at a time into the two other buffers (AVX-512), the
-// equal ones only counted. About 0.3 ns per key and round, against ~3 ns for
+// those less than it compressed 8 at a time (AVX-512) or packed 4 at a time (AVX2) into
+// the two other buffers, the equal ones only counted. About 0.3 ns per key and round, against ~3 ns for
 // std::nth_element, which the caller runs on what is left.
 bool kth_rounds([[maybe_unused]] double** pa, [[maybe_unused]] double** pb,
                 [[maybe_unused]] double** pc, [[maybe_unused]] KIndex* pn,
@@ -276,6 +343,51 @@ bool kth_rounds([[maybe_unused]] double** pa, [[maybe_unused]] double** pb,
       t = a, a = b, b = t;
       n = ng;
     } else if (k <= n - nl) {  // among the keys equal to the pivot
+      *result = pivot;
+      found = true;
+      break;
+    } else {
+      k -= n - nl;
+      t = a, a = c, c = t;
+      n = nl;
+    }
+  }
+  *pa = a, *pb = b, *pc = c, *pn = n, *pk = k;
+  return found;
+#elif defined(__AVX2__)
+  // The same rounds, four keys a step, packed by a lane permutation.
+  double *a = *pa, *b = *pb, *c = *pc;
+  KIndex n = *pn, k = *pk;
+  bool found = false;
+  while (n > 64 && rounds-- > 0) {
+    double x = a[n / 4], y = a[n / 2], z = a[n - 1 - n / 4], tmp;
+    if (x > y) tmp = x, x = y, y = tmp;
+    if (y > z) tmp = y, y = z, z = tmp;
+    if (x > y) tmp = x, x = y, y = tmp;
+    const double pivot = y;
+    const __m256d p = _mm256_set1_pd(pivot);
+    KIndex ng = 0, nl = 0, i = 0;
+    for (; i + 4 <= n; i += 4) {
+      const __m256d v = _mm256_loadu_pd(a + i);
+      const int gt = _mm256_movemask_pd(_mm256_cmp_pd(v, p, _CMP_GT_OQ));
+      const int lt = _mm256_movemask_pd(_mm256_cmp_pd(v, p, _CMP_LT_OQ));
+      _mm256_storeu_pd(b + ng, pack_d(v, gt));
+      _mm256_storeu_pd(c + nl, pack_d(v, lt));
+      ng += KIndex(__builtin_popcount(unsigned(gt)));
+      nl += KIndex(__builtin_popcount(unsigned(lt)));
+    }
+    for (; i < n; ++i) {
+      const double v = a[i];
+      b[ng] = v;
+      ng += KIndex(v > pivot);
+      c[nl] = v;
+      nl += KIndex(v < pivot);
+    }
+    double* t;
+    if (k <= ng) {
+      t = a, a = b, b = t;
+      n = ng;
+    } else if (k <= n - nl) {
       *result = pivot;
       found = true;
       break;
@@ -373,12 +485,249 @@ void gelu_float(float* x, KIndex n) {
   for (; i < n; ++i) x[i] = gelu(x[i], [](float c) { return c; });
 }
 
+// ---- The selection's linear passes (selection.hpp, spatial_weighting.hpp's normalize) ----
+// Compares, copies, conversions and one rounded operation per entry, in the order the
+// scalar code takes them: every set gives the same values and the same indices. The
+// passes that write the indices of the entries a test picks pack them with a lane
+// permutation on AVX2 and AVX-512 (the AVX2 form on both: four 64-bit lanes a step), and
+// branch-free scalar code on the baseline set.
+
+// key[i] = r[i], NaN ranking as −inf.
+void rank_keys(const double* r, KIndex n, double* key) {
+  const VD ninf = splat(-__builtin_inf());
+  KIndex i = 0;
+  for (; i + kLanesD <= n; i += kLanesD) {
+    const VD x = load_d(r + i);
+    store_d(key + i, x == x ? x : ninf);
+  }
+  for (; i < n; ++i) key[i] = r[i] == r[i] ? r[i] : -__builtin_inf();
+}
+
+KIndex count_greater(const double* key, KIndex n, double t) {
+  const VD tv = splat(t);
+  VL acc = {};
+  KIndex i = 0;
+  for (; i + kLanesD <= n; i += kLanesD) acc -= (VL)(load_d(key + i) > tv);
+  KIndex c = lane_sum(acc);
+  for (; i < n; ++i) c += KIndex(key[i] > t);
+  return c;
+}
+
+// out[j] = key[idx[j]].
+void gather(const double* key, const KIndex* idx, KIndex n, double* out) {
+  KIndex j = 0;
+#if defined(__AVX2__)
+  for (; j + 4 <= n; j += 4) {
+    const __m256i ix = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(idx + j));
+    _mm256_storeu_pd(out + j, _mm256_i64gather_pd(key, ix, 8));
+  }
+#endif
+  for (; j < n; ++j) out[j] = key[idx[j]];
+}
+
+// key[j] = rank key of scale·r[idx[j]]; returns max_j |key[j]| (0 for n = 0).
+double scaled_keys(const double* r, const KIndex* idx, KIndex n, double scale, double* key) {
+  double m = 0.0;
+  for (KIndex j = 0; j < n; ++j) {
+    const double f = scale * r[idx[j]];
+    const double x = f == f ? f : -__builtin_inf();
+    key[j] = x;
+    const double a = x < 0.0 ? -x : x;
+    m = a > m ? a : m;
+  }
+  return m;
+}
+
+// The band of top_refining: positions with bottom ≤ key ≤ top go to band (ascending),
+// keys above it become +inf and keys below −inf; *above = how many keys are +inf after.
+// Returns the band's size. band holds n entries.
+KIndex split_band(double* key, KIndex n, double top, double bottom, KIndex* band, KIndex* above) {
+  const double inf = __builtin_inf();
+  KIndex nb = 0, i = 0, up = 0;
+#if defined(__AVX2__)
+  const __m256d tv = _mm256_set1_pd(top), bv = _mm256_set1_pd(bottom);
+  const __m256d pinf = _mm256_set1_pd(inf), ninf = _mm256_set1_pd(-inf);
+  __m256i ix = _mm256_set_epi64x(3, 2, 1, 0);
+  const __m256i four = _mm256_set1_epi64x(4);
+  for (; i + 4 <= n; i += 4) {
+    const __m256d x = _mm256_loadu_pd(key + i);
+    const __m256d gt = _mm256_cmp_pd(x, tv, _CMP_GT_OQ);
+    const __m256d in = _mm256_and_pd(_mm256_cmp_pd(x, tv, _CMP_LE_OQ),
+                                     _mm256_cmp_pd(x, bv, _CMP_GE_OQ));
+    const __m256d y = _mm256_blendv_pd(_mm256_blendv_pd(ninf, x, in), pinf, gt);
+    _mm256_storeu_pd(key + i, y);
+    up += KIndex(__builtin_popcount(unsigned(_mm256_movemask_pd(_mm256_cmp_pd(y, pinf, _CMP_EQ_OQ)))));
+    nb += pack_store(band + nb, ix, _mm256_movemask_pd(in));
+    ix = _mm256_add_epi64(ix, four);
+  }
+#endif
+  for (; i < n; ++i) {
+    const double x = key[i];
+    const bool in = x <= top && x >= bottom;
+    band[nb] = i;
+    nb += KIndex(in);
+    const double y = x > top ? inf : in ? x : -inf;
+    key[i] = y;
+    up += KIndex(y == inf);
+  }
+  *above = up;
+  return nb;
+}
+
+// In ascending order: out[c++] = base + i for every key[i] > t and for the first
+// `equal_left` keys equal to t; returns c. out holds n entries.
+KIndex take_winners(const double* key, KIndex n, double t, KIndex equal_left, KIndex base,
+                    KIndex* out) {
+  KIndex c = 0, i = 0;
+#if defined(__AVX2__)
+  const __m256d tv = _mm256_set1_pd(t);
+  __m256i ix = _mm256_add_epi64(_mm256_set_epi64x(3, 2, 1, 0), _mm256_set1_epi64x(base));
+  const __m256i four = _mm256_set1_epi64x(4);
+  for (; i + 4 <= n; i += 4, ix = _mm256_add_epi64(ix, four)) {
+    const __m256d x = _mm256_loadu_pd(key + i);
+    const int gt = _mm256_movemask_pd(_mm256_cmp_pd(x, tv, _CMP_GT_OQ));
+    const int eq = _mm256_movemask_pd(_mm256_cmp_pd(x, tv, _CMP_EQ_OQ));
+    if (eq != 0 && equal_left > 0) {
+      for (KIndex q = i; q < i + 4; ++q) {
+        out[c] = base + q;
+        const bool win = key[q] > t || (key[q] == t && equal_left > 0);
+        equal_left -= KIndex(key[q] == t && win);
+        c += KIndex(win);
+      }
+      continue;
+    }
+    c += pack_store(out + c, ix, gt);
+  }
+#endif
+  for (; i < n; ++i) {
+    out[c] = base + i;
+    const double x = key[i];
+    if (x > t) {
+      ++c;
+    } else if (x == t && equal_left > 0) {
+      --equal_left;
+      ++c;
+    }
+  }
+  return c;
+}
+
+// out[c++] = base + i for every x[i] with double(x[i]) ≥ top or ≤ bottom; returns c.
+// out holds n + 1 entries.
+KIndex outside(const float* x, KIndex n, double top, double bottom, KIndex base, KIndex* out) {
+  KIndex c = 0, i = 0;
+#if defined(__AVX2__)
+  const __m256d tv = _mm256_set1_pd(top), bv = _mm256_set1_pd(bottom);
+  __m256i ix = _mm256_add_epi64(_mm256_set_epi64x(3, 2, 1, 0), _mm256_set1_epi64x(base));
+  const __m256i four = _mm256_set1_epi64x(4);
+  for (; i + 4 <= n; i += 4, ix = _mm256_add_epi64(ix, four)) {
+    const __m256d v = _mm256_cvtps_pd(_mm_loadu_ps(x + i));
+    const __m256d m = _mm256_or_pd(_mm256_cmp_pd(v, tv, _CMP_GE_OQ), _mm256_cmp_pd(v, bv, _CMP_LE_OQ));
+    c += pack_store(out + c, ix, _mm256_movemask_pd(m));
+  }
+#endif
+  for (; i < n; ++i) {
+    out[c] = base + i;
+    c += KIndex((double(x[i]) >= top) | (double(x[i]) <= bottom));
+  }
+  return c;
+}
+
+// s[i] = double(x[i]); true when every x[i] is finite.
+bool widen_finite(const float* x, KIndex n, double* s) {
+  const VD zero = splat(0.0);
+  VL bad = {};
+  KIndex i = 0;
+  for (; i + kLanesD <= n; i += kLanesD) {
+    const VD v = load_widened(x + i);
+    store_d(s + i, v);
+    bad |= (VL)(v - v != zero);  // NaN for inf and NaN
+  }
+  bool ok = true;
+  for (int j = 0; j < kLanesD; ++j) ok = ok && bad[j] == 0;
+  for (; i < n; ++i) {
+    const double v = double(x[i]);
+    s[i] = v;
+    ok = ok && v - v == 0.0;
+  }
+  return ok;
+}
+
+// y[i] = float(x[i]), rounded to nearest.
+void narrow(const double* x, KIndex n, float* y) {
+  KIndex i = 0;
+  for (; i + kLanesD <= n; i += kLanesD) {
+    const VFH h = __builtin_convertvector(load_d(x + i), VFH);
+    __builtin_memcpy(y + i, &h, sizeof h);
+  }
+  for (; i < n; ++i) y[i] = float(x[i]);
+}
+
+// max |x[i]| (n ≥ 1, none NaN), widened.
+double abs_max_float(const float* x, KIndex n) {
+  const VD zero = splat(0.0);
+  VD m = zero;
+  KIndex i = 0;
+  for (; i + kLanesD <= n; i += kLanesD) {
+    VD v = load_widened(x + i);
+    v = v < zero ? -v : v;
+    m = v > m ? v : m;
+  }
+  double r = lane_max(m);
+  for (; i < n; ++i) {
+    const double v = double(x[i]) < 0.0 ? -double(x[i]) : double(x[i]);
+    r = v > r ? v : r;
+  }
+  return r;
+}
+
+// r[i] = double(x[i]) and the extremes of x (n ≥ 1, none NaN), widened.
+void widen_range(const float* x, KIndex n, double* r, double* mn, double* mx) {
+  double a = double(x[0]), b = a;
+  KIndex i = 0;
+  if (n >= kLanesD) {
+    VD lo_v = load_widened(x), hi_v = lo_v;
+    for (; i + kLanesD <= n; i += kLanesD) {
+      const VD v = load_widened(x + i);
+      store_d(r + i, v);
+      lo_v = v < lo_v ? v : lo_v;
+      hi_v = v > hi_v ? v : hi_v;
+    }
+    a = lane_min(lo_v);
+    b = lane_max(hi_v);
+  }
+  for (; i < n; ++i) {
+    const double v = double(x[i]);
+    r[i] = v;
+    a = v < a ? v : a;
+    b = v > b ? v : b;
+  }
+  *mn = a;
+  *mx = b;
+}
+
+// r[i] = (r[i] − sub)/div when `subtract`, else r[i]/div: one rounding each.
+void shift_divide(double* r, KIndex n, double sub, double div, bool subtract) {
+  const VD sv = splat(sub), dv = splat(div);
+  KIndex i = 0;
+  if (subtract) {
+    for (; i + kLanesD <= n; i += kLanesD) store_d(r + i, (load_d(r + i) - sv) / dv);
+    for (; i < n; ++i) r[i] = (r[i] - sub) / div;
+  } else {
+    for (; i + kLanesD <= n; i += kLanesD) store_d(r + i, load_d(r + i) / dv);
+    for (; i < n; ++i) r[i] = r[i] / div;
+  }
+}
+
 }  // namespace
 
 extern const detail::Kernels table;
 const detail::Kernels table = {
     BFA_KERNEL_ENUM, Vec<double>::lanes, Vec<float>::lanes, &saw_double,      &saw_float,
     &saw_exact,      &kth_rounds,        &add_rows_float,   &add_rows_double, &gelu_float,
+    // the selection's linear passes
+    &rank_keys, &count_greater, &gather, &scaled_keys, &split_band, &take_winners, &outside,
+    &widen_finite, &narrow, &abs_max_float, &widen_range, &shift_divide,
 };
 
 }  // namespace bfa::kernels::BFA_KERNEL_ISA

@@ -3,8 +3,9 @@
 /// Run-time choice of the hot kernels' instruction set.
 ///
 /// The SAW sums (double and float), the exact recomputation of single targets, the
-/// partition rounds of the k-th largest, the per-view row sums and the heads' GELU (float)
-/// are compiled three
+/// partition rounds of the k-th largest, the selection's linear passes (ranking keys,
+/// bands, winners, extremes, conversions, normalisation), the per-view row sums and the
+/// heads' GELU (float) are compiled three
 /// times in src/kernels/ (baseline x86-64, AVX2 + FMA, AVX-512) and one set is chosen
 /// once, from the CPU, at the first call: the default build is as fast as one compiled
 /// with -march=native for these kernels, whatever flags the library or its caller used.
@@ -87,6 +88,44 @@ struct Kernels {
   /// x[i] = GELU(x[i]) = 0.5·x·(1 + erf(x/√2)) in place, erf by Eigen's float rational
   /// approximation, unfused: the same bits on every set.
   void (*gelu_float)(float* x, KIndex n);
+
+  // The selection's linear passes (selection.hpp; `normalize` in spatial_weighting.hpp).
+  // Compares, copies, conversions and one rounded operation per entry, so every set gives
+  // the same values and indices as the plain loops. "Holds n": the pass may write any of
+  // out[0..n), past the entries it reports.
+
+  /// key[i] = r[i], NaN as −inf (the ranking key).
+  void (*rank_keys)(const double* r, KIndex n, double* key);
+  /// #{i : key[i] > t}.
+  KIndex (*count_greater)(const double* key, KIndex n, double t);
+  /// out[j] = key[idx[j]].
+  void (*gather)(const double* key, const KIndex* idx, KIndex n, double* out);
+  /// key[j] = ranking key of scale·r[idx[j]]; returns max_j |key[j]| (0 when n = 0).
+  double (*scaled_keys)(const double* r, const KIndex* idx, KIndex n, double scale,
+                        double* key);
+  /// The positions i with bottom ≤ key[i] ≤ top into band (ascending; band holds n);
+  /// keys above top become +inf, keys below bottom (or NaN) −inf; *above = #{+inf keys}
+  /// afterwards. Returns the band's size.
+  KIndex (*split_band)(double* key, KIndex n, double top, double bottom, KIndex* band,
+                       KIndex* above);
+  /// In ascending order, base + i of every key[i] > t and of the first `equal_left` keys
+  /// equal to t, into out (holds n); returns how many.
+  KIndex (*take_winners)(const double* key, KIndex n, double t, KIndex equal_left, KIndex base,
+                         KIndex* out);
+  /// base + i of every x[i] with double(x[i]) ≥ top or ≤ bottom, ascending, into out
+  /// (holds n + 1); returns how many.
+  KIndex (*outside)(const float* x, KIndex n, double top, double bottom, KIndex base,
+                    KIndex* out);
+  /// s[i] = double(x[i]); true when every x[i] is finite.
+  bool (*widen_finite)(const float* x, KIndex n, double* s);
+  /// y[i] = float(x[i]), rounded to nearest.
+  void (*narrow)(const double* x, KIndex n, float* y);
+  /// max_i |x[i]| (n ≥ 1, no NaN).
+  double (*abs_max_float)(const float* x, KIndex n);
+  /// r[i] = double(x[i]); *mn, *mx = the extremes of x (n ≥ 1, no NaN).
+  void (*widen_range)(const float* x, KIndex n, double* r, double* mn, double* mx);
+  /// r[i] = (r[i] − sub)/div when `subtract`, else r[i]/div.
+  void (*shift_divide)(double* r, KIndex n, double sub, double div, bool subtract);
 };
 
 /// The active set (see active_isa).

@@ -2,10 +2,9 @@
 /// @file detail/kth_largest.hpp
 /// The k-th largest of n doubles by quickselect with a vector three-way partition: the
 /// keys greater than the pivot and the keys less than it are compressed into two other
-/// buffers, 8 at a time (AVX-512, chosen at run time: src/kernels/), the equal ones only
-/// counted. About 0.3 ns per key and round on the machines bfa is measured on, against
-/// ~3 ns for std::nth_element, which finishes small ranges and is the whole method
-/// without AVX-512.
+/// buffers, 8 at a time (AVX-512) or 4 at a time (AVX2), chosen at run time
+/// (src/kernels/), the equal ones only counted; std::nth_element finishes small ranges and
+/// is the whole method on the baseline set.
 
 #include <algorithm>
 #include <functional>
@@ -22,15 +21,22 @@ inline constexpr Index kKthSlack = 8;
 /// The k-th largest (1 <= k <= n) of a[0..n), none NaN. Overwrites a; b and c are
 /// scratch. All three hold n + kKthSlack doubles. Allocation-free; O(n) expected, and
 /// never worse than std::nth_element's guarantee (it takes over after too many rounds).
-inline double kth_largest(double* a, Index n, Index k, double* b, double* c) {
+/// `k_set` is the kernel set whose partition rounds run (kernels(): the active one).
+inline double kth_largest(const Kernels& k_set, double* a, Index n, Index k, double* b,
+                          double* c) noexcept {
   // Rounds before a bad run of pivots hands over to nth_element.
   Index rounds = 2 * 64;
   for (Index m = n; m > 1; m >>= 1) rounds -= 2;
   rounds = std::max<Index>(rounds - 2 * 64 + 8, 8);
   double result;
-  if (n > 64 && kernels().kth_rounds(&a, &b, &c, &n, &k, rounds, &result)) return result;
+  if (n > 64 && k_set.kth_rounds(&a, &b, &c, &n, &k, rounds, &result)) return result;
   std::nth_element(a, a + (k - 1), a + n, std::greater<double>());
   return a[k - 1];
+}
+
+/// `kth_largest` on the active kernel set.
+inline double kth_largest(double* a, Index n, Index k, double* b, double* c) {
+  return kth_largest(kernels(), a, n, k, b, c);
 }
 
 }  // namespace bfa::detail
