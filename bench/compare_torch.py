@@ -9,6 +9,11 @@ The same pipeline as bfa::Pruner at the same shapes (pi0: 3 x 16x16, RDT: 3 x 27
   SAW        a precomputed dense [N_v, N_v] kernel 1/(d + eps), one matmul per call
   selection  minmax per view; the tie rule (larger value, then smaller index) through
              stable sorts: a stable descending sort keeps equal values in index order
+  selection_topk
+             the same with torch.topk per view, then over the survivors, and one sort
+             of the K kept indices: what a PyTorch user writes when ties do not matter
+             (torch.topk does not promise the tie rule). Compared with bfa's
+             selection/<shape>, which keeps the tie rule.
   gather     index_select of the kept rows (tokens and one side array)
 
 Run it through bench/run_compare.sh, which also runs the C++ benchmark (bfa_bench) in
@@ -85,6 +90,7 @@ class TorchBfa:
         self.kernel = 1.0 / (dist + EPS)  # [N_v, N_v], symmetric
         keep = [self.Nv - math.floor(a * self.Nv + 1e-9) for a in alpha]
         self.keep = torch.tensor(keep)[:, None]
+        self.keep_list = keep
         self.rank = torch.arange(self.Nv)[None, :]
         self.offsets = (torch.arange(views) * self.Nv)[:, None]
         m = sum(keep)
@@ -112,6 +118,16 @@ class TorchBfa:
         survivors = torch.sort(survivors).values  # ascending: ties go to the smaller index
         f = (s_inter[:, None] * refined).reshape(-1)[survivors]
         top = torch.sort(f, descending=True, stable=True).indices[: self.K]
+        return torch.sort(survivors[top]).values
+
+    def select_topk(self, s_intra, s_inter):
+        s_intra = torch.nan_to_num(s_intra, nan=0.0, posinf=0.0, neginf=0.0)
+        s_inter = torch.nan_to_num(s_inter, nan=0.0, posinf=0.0, neginf=0.0)
+        refined = self.saw(s_intra)
+        survivors = torch.cat([torch.topk(refined[v], k, sorted=False).indices + v * self.Nv
+                               for v, k in enumerate(self.keep_list)])
+        f = (s_inter[:, None] * refined).reshape(-1)[survivors]
+        top = torch.topk(f, self.K, sorted=False).indices
         return torch.sort(survivors[top]).values
 
     def gather(self, tokens, side, kept):
@@ -202,6 +218,7 @@ def run_torch(names, min_time):
             w1 = m.intra[0].weight
             jobs = {
                 "selection": lambda: m.select(s_intra, s_inter),
+                "selection_topk": lambda: m.select_topk(s_intra, s_inter),
                 "saw": lambda: m.saw(s_intra),
                 "heads": lambda: m.heads(tokens),
                 "floor": lambda: torch.matmul(tokens, w1.t()),
@@ -247,13 +264,17 @@ def run_cxx(binary, names, min_time):
     return res, data["context"]
 
 
+# Torch-only peers and the bfa benchmark each is compared with.
+PEER_OF = {f"selection_topk/{s}": f"selection/{s}" for s in SHAPES}
+
+
 def median_over_rounds(rounds, name, key):
     xs = [r[name][key] for r in rounds if name in r and key in r[name]]
     return statistics.median(xs) if xs else float("nan"), xs
 
 
 DEFAULT_NAMES = [f"{k}/{s}" for s in SHAPES for k in
-                 ("selection", "saw", "heads", "floor", "gather", "prune")]
+                 ("selection", "selection_topk", "saw", "heads", "floor", "gather", "prune")]
 CXX_ONLY = [f"prune_over_floor/{s}" for s in SHAPES]
 # The machine's own tail at the selection's call lengths (bench_selection.cpp's spin/Tus).
 SPINS = [f"spin/{t}us" for t in (5, 10, 50, 100)]
@@ -280,7 +301,9 @@ def main():
     context = {}
     env = {k: os.environ.get(k, "(unset)") for k in
            ("OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE", "OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")}
-    cxx_names = names + [n for n in CXX_ONLY + SPINS if not args.only]
+    cxx_names = [n for n in names if n not in PEER_OF]
+    cxx_names += [PEER_OF[n] for n in names if n in PEER_OF and PEER_OF[n] not in cxx_names]
+    cxx_names += [n for n in CXX_ONLY + SPINS if not args.only]
     for i in range(args.rounds):
         for label, path in benches:
             res, context[label] = run_cxx(path, cxx_names, args.min_time)
@@ -294,7 +317,8 @@ def main():
         print(f"bfa_bench[{label}]: gemm={ctx.get('bfa_gemm')} blas_core={ctx.get('blas_core')} "
               f"simd={ctx.get('eigen_simd')}; load average {ctx.get('load_avg')}")
     print(f"median of {args.rounds} rounds; per-call times are thread CPU time (p50), "
-          f"batch rows are wall time; ratio = torch / bfa (> 1: bfa is faster)")
+          f"batch rows are wall time; ratio = torch / bfa (> 1: bfa is faster); "
+          f"selection_topk rows: torch's topk peer against bfa's selection")
     labels = [label for label, _ in benches]
     head = f"{'benchmark':<24}{'torch us':>11}"
     for label in labels:
@@ -306,9 +330,10 @@ def main():
         key = "p50_us" if is_batch else "cpu_p50_us"
         t, _ = median_over_rounds(rounds["torch"], name, key)
         line = f"{name:<24}{t:>11.1f}"
+        cxx = PEER_OF.get(name, name)
         for label in labels:
-            c, _ = median_over_rounds(rounds[label], name, key)
-            p99, _ = median_over_rounds(rounds[label], name, key.replace("p50", "p99"))
+            c, _ = median_over_rounds(rounds[label], cxx, key)
+            p99, _ = median_over_rounds(rounds[label], cxx, key.replace("p50", "p99"))
             line += f"{c:>12.1f}{p99 / c:>14.2f}{t / c:>12.2f}"
         print(line)
     # Derived rows: prune over the floor, and batch scaling from 1 to 2 threads.

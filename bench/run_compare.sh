@@ -1,16 +1,16 @@
 #!/usr/bin/env bash
-# Builds bfa_bench with both GEMM backends (presets `release` and `release-blas`), runs
-# them next to the PyTorch version (compare_torch.py), round after round in one process
-# tree, and prints one table of ratios. With `scale`, runs the cost-growth sweep instead.
+# Builds bfa_bench as a user builds it (preset `release-plain`: no BFA_NATIVE, kernels
+# chosen at run time, OpenBLAS) and natively with both GEMM backends (`release`,
+# `release-blas`), runs them next to the PyTorch version (compare_torch.py), round after
+# round in one process tree, and prints one table of ratios. With `scale`, runs the cost-growth sweep instead.
 #
 #   bench/run_compare.sh [--no-build] [compare_torch.py options: --rounds N --batch ...]
 #   bench/run_compare.sh scale [--no-build]
 #
-# OpenBLAS: this machine may export OPENBLAS_CORETYPE / OPENBLAS_L2_SIZE (for old OpenBLAS
-# builds that misdetect the processor); they pin an older, slower kernel. This command
-# alone runs with both unset (OpenBLAS then picks its kernel itself; the table's header
-# says which); BFA_KEEP_OPENBLAS_ENV=1 keeps them. OpenBLAS and OpenMP are pinned to one
-# thread; the batch rows set their own thread counts.
+# OpenBLAS and OpenMP on one thread, OPENBLAS_CORETYPE / OPENBLAS_L2_SIZE unset
+# (bench/common.sh; OpenBLAS then picks its kernel itself, the table's header says which);
+# the batch rows set their own thread counts. BFA_PLAIN_BENCH, BFA_EIGEN_BENCH and
+# BFA_BLAS_BENCH name other binaries.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -25,24 +25,22 @@ if [[ "${1:-}" == --no-build ]]; then
   shift
 fi
 
+source bench/common.sh
 eigen_bench="${BFA_EIGEN_BENCH:-build/release/bench/bfa_bench}"
 blas_bench="${BFA_BLAS_BENCH:-build/release-blas/bench/bfa_bench}"
+plain_bench="${BFA_PLAIN_BENCH:-build/release-plain/bench/bfa_bench}"
 if [[ $build == 1 ]]; then
-  for preset in release release-blas; do
-    cmake --preset "$preset" -DBFA_BUILD_CLI=OFF -DBFA_BUILD_EXAMPLES=OFF >/dev/null
-    cmake --build --preset "$preset" --target bfa_bench -j "${BFA_JOBS:-$(nproc)}"
-  done
+  if [[ $mode == scale ]]; then
+    bfa_build_bench release release-blas
+  else
+    bfa_build_bench release-plain release release-blas
+  fi
 fi
-
-envs=(OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1)
-if [[ "${BFA_KEEP_OPENBLAS_ENV:-0}" != 1 ]]; then
-  envs=(-u OPENBLAS_CORETYPE -u OPENBLAS_L2_SIZE "${envs[@]}")
-fi
-
-echo "machine: $(lscpu | sed -n 's/^Model name: *//p'), $(nproc) cores; load: $(cut -d' ' -f1-3 /proc/loadavg)"
+bfa_bench_env
+bfa_print_machine
 if [[ $mode == scale ]]; then
-  exec env "${envs[@]}" /usr/bin/python3 bench/scale_table.py \
+  exec env "${bfa_envs[@]}" /usr/bin/python3 bench/scale_table.py \
     --bench eigen="$eigen_bench" --bench blas="$blas_bench" "$@"
 fi
-exec env "${envs[@]}" /usr/bin/python3 bench/compare_torch.py \
-  --bench eigen="$eigen_bench" --bench blas="$blas_bench" "$@"
+exec env "${bfa_envs[@]}" /usr/bin/python3 bench/compare_torch.py \
+  --bench plain="$plain_bench" --bench eigen="$eigen_bench" --bench blas="$blas_bench" "$@"
