@@ -79,6 +79,7 @@ TEST(Dispatch, EverySetGivesTheBaselineBits) {
   std::mt19937_64 rng(2024);
   const std::vector<ViewLayout> layouts = {ViewLayout::uniform(3, 16, 16),
                                            ViewLayout::uniform(3, 27, 27),
+                                           ViewLayout::uniform(6, 9, 9),
                                            ViewLayout({{5, 7}, {27, 27}, {1, 13}, {5, 7}})};
   for (const ViewLayout& layout : layouts) {
     const auto s = oracle::uniform(rng, std::size_t(layout.num_tokens()));
@@ -93,6 +94,16 @@ TEST(Dispatch, EverySetGivesTheBaselineBits) {
         ASSERT_EQ(got.exact[i], want.r[s.size() - 1 - i]) << "token " << s.size() - 1 - i;
       }
       ASSERT_EQ(got.exact, want.exact);
+      {  // the views weighed together (in groups on some sets) give each view's own sums
+        ForcedIsa forced(isa);
+        const SpatialWeighting one(layout, {true, 0.01, Normalization::none});
+        for (Index v = 0; v < layout.num_views(); ++v) {
+          std::vector<double> r(std::size_t(layout.view_size(v)));
+          one.weigh(v, s.data() + layout.offset(v), r.data());
+          for (std::size_t i = 0; i < r.size(); ++i)
+            ASSERT_EQ(r[i], got.r[std::size_t(layout.offset(v)) + i]) << "view " << v;
+        }
+      }
       ASSERT_EQ(got.sums_f, want.sums_f);
       ASSERT_EQ(got.sums_d, want.sums_d);
       ASSERT_EQ(got.kept, want.kept);

@@ -163,8 +163,16 @@ void weigh_views(const SawTable<T>& t, const T* const* src, T* const* dst) {
   weigh_tiles<T, VS, nt>(t, src, dst, 0);
 }
 
+// Views of one grid, at most kGroup at a time: with 16 registers, 4 or more views leave
+// too few for the accumulators, the broadcast scores and the kernel packet (6 views of
+// 27x27 in float spilled: 3.0x the time of 3 views). Each view's sums are the same
+// whatever the grouping.
+constexpr int kGroup = kRegs >= 32 ? 6 : 3;
+
 template <class T>
 void saw(const SawTable<T>& t, int views, const T* const* src, T* const* dst) {
+  for (; views > kGroup; views -= kGroup, src += kGroup, dst += kGroup)
+    weigh_views<T, kGroup>(t, src, dst);
   switch (views) {
     case 1:
       return weigh_views<T, 1>(t, src, dst);
