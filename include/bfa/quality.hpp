@@ -42,7 +42,7 @@ struct SelectionCounts {
   double focused = 0, focused_kept = 0;  ///< relevant tokens of the cameras that matter
   Index frames = 0;
 
-  /// Adds one frame's kept token indices (global, SPEC §1).
+  /// Adds one frame's kept token indices (global, docs/semantics.md).
   /// @throws InvalidArgument when an index is outside [0, N).
   void add_kept(const ViewLayout& layout, const std::vector<Index>& kept, const float* patch_labels,
                 const float* view_labels);
