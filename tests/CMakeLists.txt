@@ -49,6 +49,8 @@ endif()
 
 # --- test executables (one line per area) ---
 bfa_add_test(bfa_io_tests safetensors_test.cpp file_test.cpp)
+# file_test writes and reads PNGs through the viz library (atomic writes, FIFO refusal).
+target_link_libraries(bfa_io_tests PRIVATE bfa::viz)
 bfa_add_test(bfa_viz_tests viz_test.cpp)
 target_link_libraries(bfa_viz_tests PRIVATE bfa::viz PNG::PNG)
 bfa_add_test(bfa_core_tests

@@ -10,8 +10,9 @@ set(BFA_LIBTORCH_PYTHON "/usr/bin/python3" CACHE FILEPATH
     "Python with torch (Debian python3-torch) for the LibTorch example's check")
 
 add_executable(bfa_libtorch_policy_step policy_step.cpp)
+# The prune-ratio curve is drawn with Cairo (found for bfa::viz).
 target_link_libraries(bfa_libtorch_policy_step PRIVATE bfa::bfa bfa_project_options
-                      ${TORCH_LIBRARIES})
+                      PkgConfig::BFA_CAIRO ${TORCH_LIBRARIES})
 # Counts heap allocations inside bfa's part of the step (the test helper interposes malloc).
 target_compile_definitions(bfa_libtorch_policy_step PRIVATE BFA_COUNT_ALLOCATIONS)
 target_include_directories(bfa_libtorch_policy_step PRIVATE ${PROJECT_SOURCE_DIR}/tests)

@@ -24,6 +24,7 @@
 /// at full depth from the per-layer costs (difference of the two depths).
 
 #include <ATen/Parallel.h>
+#include <cairo.h>
 #include <malloc.h>
 #include <torch/script.h>
 
@@ -43,7 +44,6 @@
 #include "bfa/pruner.hpp"
 #include "bfa/quality.hpp"
 #include "bfa/selection.hpp"
-#include "bfa/viz.hpp"
 
 #ifdef BFA_COUNT_ALLOCATIONS
 #include "alloc_counter.hpp"
@@ -701,47 +701,78 @@ int run_bench(const Args& a) {
 /// and the quality benchmark's recall for each β.
 void draw_curve(const std::string& path, const std::string& title, const std::vector<double>& betas,
                 const std::vector<double>& ms, const std::vector<double>& recall, double full_ms) {
-  const int W = 720, H = 460, left = 70, right = 70, top = 40, bottom = 100;
-  bfa::viz::Image img(W, H, bfa::viz::kWhite);
-  const bfa::viz::Rgb axis{60, 60, 60}, blue{31, 119, 180}, orange{230, 120, 20},
-      grey{170, 170, 170};
-  const int pw = W - left - right, ph = H - top - bottom;
-  bfa::viz::fill_rect(img, {left, top + ph, pw, 1}, axis);
-  bfa::viz::fill_rect(img, {left, top, 1, ph}, axis);
-  bfa::viz::fill_rect(img, {left + pw, top, 1, ph}, axis);
+  const int W = 760, H = 480, left = 80, right = 80, top = 50, bottom = 110;
+  const double pw = W - left - right, ph = H - top - bottom;
+  struct Colour {
+    double r, g, b;
+  };
+  const Colour axis{0.24, 0.24, 0.24}, blue{0.12, 0.47, 0.71}, orange{0.90, 0.47, 0.08},
+      grey{0.6, 0.6, 0.6}, rule{0.9, 0.9, 0.9};
+  cairo_surface_t* surface = cairo_image_surface_create(CAIRO_FORMAT_RGB24, W, H);
+  cairo_t* cr = cairo_create(surface);
+  auto colour = [&](Colour c) { cairo_set_source_rgb(cr, c.r, c.g, c.b); };
+  // Text anchored at (x, y): ax = 0 left, 0.5 centred, 1 right; y is the baseline.
+  auto text = [&](double x, double y, const std::string& t, Colour c, double ax = 0) {
+    cairo_text_extents_t e;
+    cairo_text_extents(cr, t.c_str(), &e);
+    colour(c);
+    cairo_move_to(cr, x - ax * e.x_advance, y);
+    cairo_show_text(cr, t.c_str());
+  };
+  colour({1, 1, 1});
+  cairo_paint(cr);
+  cairo_select_font_face(cr, "DejaVu Sans", CAIRO_FONT_SLANT_NORMAL, CAIRO_FONT_WEIGHT_NORMAL);
+  cairo_set_font_size(cr, 13);
   const double tmax = std::max(full_ms, *std::max_element(ms.begin(), ms.end())) * 1.1;
-  auto X = [&](double b) { return left + int(b / 0.8 * pw); };
-  auto Yt = [&](double t) { return top + ph - int(t / tmax * ph); };
-  auto Yr = [&](double r) { return top + ph - int(r * ph); };
-  auto line = [&](int x0, int y0, int x1, int y1, bfa::viz::Rgb c) {
-    const int n = std::max(std::abs(x1 - x0), std::abs(y1 - y0)) + 1;
-    for (int i = 0; i <= n; ++i) {
-      const int x = x0 + (x1 - x0) * i / n, y = y0 + (y1 - y0) * i / n;
-      bfa::viz::fill_rect(img, {x - 1, y - 1, 3, 3}, c);
+  auto X = [&](double b) { return left + b / 0.8 * pw; };
+  auto Yt = [&](double t) { return top + ph - t / tmax * ph; };
+  auto Yr = [&](double r) { return top + ph - r * ph; };
+  cairo_set_line_width(cr, 1);
+  for (int i = 0; i <= 4; ++i) {  // rules and tick labels of both axes
+    const double y = top + ph - ph * i / 4;
+    colour(rule);
+    cairo_move_to(cr, left, y + 0.5);
+    cairo_line_to(cr, left + pw, y + 0.5);
+    cairo_stroke(cr);
+    text(left - 8, y + 4, fmt(tmax / 1000.0 * i / 4, 1) + " s", blue, 1);
+    text(left + pw + 8, y + 4, fmt(i * 25.0, 0) + " %", orange);
+  }
+  for (double b : betas) text(X(b), top + ph + 18, fmt(b, 1), axis, 0.5);
+  colour(axis);
+  cairo_rectangle(cr, left + 0.5, top + 0.5, pw, ph);
+  cairo_stroke(cr);
+  const double dash[] = {5, 4};  // the unpruned step
+  cairo_set_dash(cr, dash, 2, 0);
+  colour(grey);
+  cairo_move_to(cr, left, Yt(full_ms));
+  cairo_line_to(cr, left + pw, Yt(full_ms));
+  cairo_stroke(cr);
+  cairo_set_dash(cr, nullptr, 0, 0);
+  cairo_set_line_width(cr, 2.5);
+  auto curve = [&](const std::vector<double>& v, auto&& Y, Colour c) {
+    colour(c);
+    for (std::size_t i = 0; i < betas.size(); ++i)
+      (i == 0 ? cairo_move_to : cairo_line_to)(cr, X(betas[i]), Y(v[i]));
+    cairo_stroke(cr);
+    for (std::size_t i = 0; i < betas.size(); ++i) {
+      cairo_arc(cr, X(betas[i]), Y(v[i]), 3.5, 0, 6.2832);
+      cairo_fill(cr);
     }
   };
-  for (int i = 0; i <= 4; ++i) {  // grid and tick labels
-    const int y = top + ph - ph * i / 4;
-    bfa::viz::fill_rect(img, {left, y, pw, 1}, bfa::viz::Rgb{230, 230, 230});
-    bfa::viz::draw_text(img, 5, y - 4, fmt(tmax / 1000.0 * i / 4, 1) + "s", blue);
-    bfa::viz::draw_text(img, left + pw + 6, y - 4, fmt(i * 25.0, 0) + "%", orange);
-  }
-  for (double b : betas) {
-    bfa::viz::draw_text(img, X(b) - 8, top + ph + 8, fmt(b, 1), axis);
-  }
-  for (int x = left; x < left + pw; x += 8)  // the unpruned step, dashed
-    bfa::viz::fill_rect(img, {x, Yt(full_ms), 4, 1}, grey);
-  for (std::size_t i = 0; i + 1 < betas.size(); ++i) {
-    line(X(betas[i]), Yt(ms[i]), X(betas[i + 1]), Yt(ms[i + 1]), blue);
-    line(X(betas[i]), Yr(recall[i]), X(betas[i + 1]), Yr(recall[i + 1]), orange);
-  }
-  bfa::viz::draw_text(img, left, 12, title, axis, 1);
-  bfa::viz::draw_text(img, left + pw / 2 - 60, top + ph + 24, "global drop ratio beta", axis);
-  bfa::viz::draw_text(img, left, H - 40, "blue, left axis: step time (full depth, composed)", blue);
-  bfa::viz::draw_text(img, left, H - 28, "orange, right axis: recall of task-relevant tokens",
-                      orange);
-  bfa::viz::draw_text(img, left, H - 16, "grey dashes: the unpruned step", grey);
-  bfa::viz::write_png(path, img);
+  curve(ms, Yt, blue);
+  curve(recall, Yr, orange);
+  cairo_set_font_size(cr, 15);
+  text(left, 28, title, axis);
+  cairo_set_font_size(cr, 13);
+  text(left + pw / 2, top + ph + 38, "global drop ratio \xce\xb2", axis, 0.5);
+  text(left, H - 44, "blue, left axis: step time (full depth, composed)", blue);
+  text(left, H - 27, "orange, right axis: recall of task-relevant tokens", orange);
+  text(left, H - 10, "grey dashes: the unpruned step", grey);
+  cairo_destroy(cr);
+  const cairo_status_t st = cairo_surface_write_to_png(surface, path.c_str());
+  cairo_surface_destroy(surface);
+  BFA_CHECK(st == CAIRO_STATUS_SUCCESS, "cannot write the curve to ", path, ": ",
+            cairo_status_to_string(st));
 }
 
 int run_sweep(const Args& a) {
