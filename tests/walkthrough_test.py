@@ -20,7 +20,9 @@ first run block's working directory; a `cd` in a block carries over to the next 
 Expected output is matched as a pattern, not byte for byte: whitespace may differ (JSON shown
 wrapped), `…` stands for any text, and a number written with d decimals matches a printed
 number within one unit of its last decimal (0.968 matches 0.9684 and 0.9675, not 0.966;
-integers must be equal). Everything else must be there, in order, and nothing more.
+integers must be equal). Everything else must be there, in order, and nothing more. Times
+vary from machine to machine: the `  1.2s, 3.4s left` that ends each `bfa train` progress
+line is taken off the program's output before it is compared (the page says so).
 
 Also checked: every `--option` the page names (outside its `cmake` lines) is an option of
 some bfa command's --help.
@@ -40,6 +42,8 @@ import time
 MARKER = re.compile(r"^<!--\s*walkthrough:\s*(\S+)\s*(.*?)\s*-->\s*$")
 FENCE = re.compile(r"^(```+|~~~+)\s*(\S*)\s*$")
 NUMBER = re.compile(r"-?\d+(?:\.\d+)?(?:[eE][-+]?\d+)?")
+# The elapsed and remaining time at the end of a `bfa train` progress line.
+TRAIN_TIMES = re.compile(r"[ \t]+[0-9.]+s, (?:at most )?[0-9.]+s left[ \t]*$", re.MULTILINE)
 ELLIPSIS = re.compile(r"…|\.\.\.")
 
 
@@ -297,6 +301,7 @@ def main():
                 print(f"{where}: expected {b.marker} with no run block before it in its scenario")
                 return 1
             actual = last[1].stdout if b.marker == "stdout" else last[1].stderr
+            actual = TRAIN_TIMES.sub("", actual)
             why = match(b.text, actual)
             checked += 1
             if why:
