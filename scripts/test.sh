@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # Installs what is missing, builds the development preset and runs the whole suite, then
-# does the same under AddressSanitizer + UndefinedBehaviorSanitizer, then the tests that use
+# does the same under AddressSanitizer + UndefinedBehaviorSanitizer (all but
+# Quality.TheDemoDefault, which trains the demo's heads at full length: ~4 min under ASan for
+# code the other quality and training tests also run there), then the tests that use
 # threads under ThreadSanitizer (one executable). This is what CI runs.
 set -euo pipefail
 cd "$(dirname "$0")/.."
