@@ -23,16 +23,21 @@ int ceil_px(double v) {
   return static_cast<int>(std::ceil(v - 1e-9));
 }
 
-/// The view columns and label rows both figures share.
+/// The view columns and label rows both figures share: the title, the names' row, then
+/// the panels, at the same places in both, so that stacked they line up.
 struct Columns {
-  std::vector<Rect> panels;  // x and size; y set by the figure
+  std::vector<Rect> panels;  // x, y and size
   std::vector<std::string> names;
   int right = 0;  // right edge of the last column
   int max_height = 0;
+  int line = 0;     // height of a label row
+  int names_y = 0;  // top of the names' row
+  int panel_y = 0;  // top of the panels
 };
 
-Columns view_columns(Canvas& canvas, const ViewLayout& layout, const std::vector<std::string>& names,
-                     int cell, const FigureStyle& st) {
+Columns view_columns(Canvas& canvas, const ViewLayout& layout,
+                     const std::vector<std::string>& names, int cell, const std::string& title,
+                     const FigureStyle& st) {
   const Index views = layout.num_views();
   Columns c;
   c.panels.resize(static_cast<std::size_t>(views));
@@ -45,26 +50,31 @@ Columns view_columns(Canvas& canvas, const ViewLayout& layout, const std::vector
     c.panels[k].x = x;
     // The widest "kept k/N_v" has k = N_v; a name or count wider than its view keeps a
     // gap's room, so neighbouring labels stay apart.
-    const std::string widest_count = detail::concat("kept ", layout.view_size(v), "/",
-                                                    layout.view_size(v));
+    const std::string widest_count =
+        detail::concat("kept ", layout.view_size(v), "/", layout.view_size(v));
     x += std::max({c.panels[k].width, ceil_px(canvas.text_width(c.names[k])) + st.gap,
                    ceil_px(canvas.text_width(widest_count)) + st.gap}) +
          st.gap;
     c.max_height = std::max(c.max_height, c.panels[k].height);
   }
   c.right = x - st.gap;
+  c.line = ceil_px(canvas.line_height());
+  const int title_h = title.empty() ? 0 : ceil_px(canvas.text_height(title)) + st.gap;
+  c.names_y = st.margin + title_h;
+  c.panel_y = c.names_y + c.line + st.gap / 2;
+  for (Rect& p : c.panels) p.y = c.panel_y;
   return c;
 }
 
 void check_placements(const std::vector<ImagePlacement>& placements, Index views) {
-  BFA_CHECK(placements.empty() || static_cast<Index>(placements.size()) == views,
-            "placements has ", placements.size(), " entries but the layout has V=", views,
+  BFA_CHECK(placements.empty() || static_cast<Index>(placements.size()) == views, "placements has ",
+            placements.size(), " entries but the layout has V=", views,
             " views (give none or one each)");
   for (std::size_t i = 0; i < placements.size(); ++i) {
     const ImagePlacement& p = placements[i];
-    BFA_CHECK(std::isfinite(p.x0) && std::isfinite(p.x1) && std::isfinite(p.y0) &&
-                  std::isfinite(p.y1),
-              "placements[", i, "] has a non-finite coordinate");
+    BFA_CHECK(
+        std::isfinite(p.x0) && std::isfinite(p.x1) && std::isfinite(p.y0) && std::isfinite(p.y1),
+        "placements[", i, "] has a non-finite coordinate");
   }
 }
 
@@ -122,12 +132,8 @@ Figure heatmap_impl(const ViewLayout& layout, const T* values, std::size_t count
 
   const FigureStyle& st = opt.style;
   Canvas canvas(st);
-  const int line = ceil_px(canvas.line_height());
-  Columns cols = view_columns(canvas, layout, opt.view_names, opt.cell, st);
-  const int title_h = opt.title.empty() ? 0 : ceil_px(canvas.text_height(opt.title)) + st.gap;
-  const int names_y = st.margin + title_h;
-  const int panel_y = names_y + line + st.gap / 2;
-  for (Rect& p : cols.panels) p.y = panel_y;
+  const Columns cols = view_columns(canvas, layout, opt.view_names, opt.cell, opt.title, st);
+  const int line = cols.line, names_y = cols.names_y, panel_y = cols.panel_y;
 
   // Legend: a vertical bar as tall as the views (at least room for its three labels).
   const int bar_x = cols.right + 2 * st.gap;
@@ -141,8 +147,8 @@ Figure heatmap_impl(const ViewLayout& layout, const T* values, std::size_t count
   int label_w = 0;
   for (const std::string& l : labels) label_w = std::max(label_w, ceil_px(canvas.text_width(l)));
 
-  const int width = std::max({label_x + label_w + st.margin,
-                              2 * st.margin + ceil_px(canvas.text_width(opt.title))});
+  const int width = std::max(
+      {label_x + label_w + st.margin, 2 * st.margin + ceil_px(canvas.text_width(opt.title))});
   // The bottom label is centred on its tick: room for its lower half.
   const int height = std::max(panel_y + std::max(cols.max_height, bar_h) + st.margin,
                               tick_y[2] + (line + 1) / 2 + std::max(st.margin, 1));
@@ -184,8 +190,8 @@ ImagePlacement placement_for(ResizeMode mode, Index src_width, Index src_height,
                              const PatchSize& patch) {
   BFA_CHECK(grid.rows >= 1 && grid.cols >= 1, "the grid is ", grid.rows, "x", grid.cols,
             " but both sides must be >= 1");
-  BFA_CHECK(patch.width >= 1 && patch.height >= 1, "the patch is ", patch.width, "x",
-            patch.height, " pixels but both sides must be >= 1");
+  BFA_CHECK(patch.width >= 1 && patch.height >= 1, "the patch is ", patch.width, "x", patch.height,
+            " pixels but both sides must be >= 1");
   const Index w = grid.cols * patch.width, h = grid.rows * patch.height;
   if (mode == ResizeMode::none) return ImagePlacement{};
   if (mode == ResizeMode::plain) {
@@ -255,12 +261,8 @@ Figure kept_overlay_figure(const ViewLayout& layout, const Index* kept, std::siz
 
   const FigureStyle& st = opt.style;
   Canvas canvas(st);
-  const int line = ceil_px(canvas.line_height());
-  Columns cols = view_columns(canvas, layout, opt.view_names, opt.cell, st);
-  const int title_h = opt.title.empty() ? 0 : ceil_px(canvas.text_height(opt.title)) + st.gap;
-  const int names_y = st.margin + title_h;
-  const int panel_y = names_y + line + st.gap / 2;
-  for (Rect& p : cols.panels) p.y = panel_y;
+  const Columns cols = view_columns(canvas, layout, opt.view_names, opt.cell, opt.title, st);
+  const int line = cols.line, names_y = cols.names_y, panel_y = cols.panel_y;
   const int counts_y = panel_y + cols.max_height + st.gap / 2;
   const int caption_y = counts_y + line + st.gap / 2;
   char percent[32];
@@ -268,9 +270,9 @@ Figure kept_overlay_figure(const ViewLayout& layout, const Index* kept, std::siz
   const std::string caption =
       detail::concat("K = ", count, " of ", n, " tokens kept (", percent, ")");
 
-  const int width = std::max({cols.right + st.margin,
-                              2 * st.margin + ceil_px(canvas.text_width(caption)),
-                              2 * st.margin + ceil_px(canvas.text_width(opt.title))});
+  const int width =
+      std::max({cols.right + st.margin, 2 * st.margin + ceil_px(canvas.text_width(caption)),
+                2 * st.margin + ceil_px(canvas.text_width(opt.title))});
   const int height = caption_y + line + st.margin;
 
   if (!opt.title.empty()) canvas.text(st.margin, st.margin, opt.title, st.foreground);
