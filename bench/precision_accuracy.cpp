@@ -66,9 +66,9 @@ void kept_tokens(int observations) {
           const double e = std::abs(double(s.intra[std::size_t(i)]) - ref.intra[std::size_t(i)]);
           st[p].intra_max = std::max(st[p].intra_max, e);
           st[p].intra_sum += e;
-          st[p].refined_max = std::max(
-              st[p].refined_max,
-              std::abs(double(s.refined[std::size_t(i)]) - ref.refined[std::size_t(i)]));
+          st[p].refined_max =
+              std::max(st[p].refined_max,
+                       std::abs(double(s.refined[std::size_t(i)]) - ref.refined[std::size_t(i)]));
         }
         st[p].scores += N;
         for (std::size_t v = 0; v < ref.inter.size(); ++v)
@@ -122,9 +122,10 @@ int main(int argc, char** argv) {
       }
     }
   }
-  std::printf("kernel set: %s; %d seeded observations per shape (tokens uniform in [-1, 1), "
-              "the benchmarks' heads)\n\n",
-              bfa::to_string(bfa::active_isa()), observations);
+  std::printf(
+      "kernel set: %s; %d seeded observations per shape (tokens uniform in [-1, 1), "
+      "the benchmarks' heads)\n\n",
+      bfa::to_string(bfa::active_isa()), observations);
   bfa::bench::kept_tokens(observations);
   if (demo) bfa::bench::demo_recall();
   return 0;

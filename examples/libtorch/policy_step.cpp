@@ -80,12 +80,12 @@ const char* mode_name(Mode m) {
 
 /// Component times of one step, ms.
 struct Times {
-  double encode = 0;     ///< the vision encoder (RDT: 3 new images; the previous frame is cached)
-  double heads = 0;      ///< scores mode: the TorchScript heads
-  double bfa = 0;        ///< bfa's part: Pruner::prune, or Selector::select + gathers
-  double backbone = 0;   ///< pi0: the prefix (K/V cache); RDT: adaptors + the condition's K/V
-  double act = 0;        ///< pi0: 10 flow steps of the expert; RDT: 5 denoising steps
-  double adapt = 0;      ///< RDT: the adaptors alone (part of `backbone`)
+  double encode = 0;    ///< the vision encoder (RDT: 3 new images; the previous frame is cached)
+  double heads = 0;     ///< scores mode: the TorchScript heads
+  double bfa = 0;       ///< bfa's part: Pruner::prune, or Selector::select + gathers
+  double backbone = 0;  ///< pi0: the prefix (K/V cache); RDT: adaptors + the condition's K/V
+  double act = 0;       ///< pi0: 10 flow steps of the expert; RDT: 5 denoising steps
+  double adapt = 0;     ///< RDT: the adaptors alone (part of `backbone`)
   double act_reference = 0;  ///< RDT: 5 denoising steps projecting the K/V in each one
   long allocations = 0;      ///< heap allocations inside bfa's part
   double total() const { return encode + heads + bfa + backbone + act; }
@@ -366,7 +366,8 @@ class Policy {
 /// last one's pages, as a caching allocator would. `--malloc default` leaves glibc's
 /// settings (the measurement of the previous version).
 void keep_freed_memory() {
-  if (mallopt(M_MMAP_MAX, 0) != 1 || mallopt(M_TRIM_THRESHOLD, std::numeric_limits<int>::max()) != 1)
+  if (mallopt(M_MMAP_MAX, 0) != 1 ||
+      mallopt(M_TRIM_THRESHOLD, std::numeric_limits<int>::max()) != 1)
     throw std::runtime_error("mallopt refused M_MMAP_MAX / M_TRIM_THRESHOLD");
 }
 
@@ -441,8 +442,7 @@ Args parse(int argc, char** argv) {
       }
       if (a.modes.empty() || a.modes.front() != Mode::full)
         throw std::invalid_argument("--modes must start with full (the ratios' reference)");
-    }
-    else if (k == "--betas")
+    } else if (k == "--betas")
       a.betas = parse_list(value());
     else if (k == "--threads") {
       a.threads.clear();
@@ -599,9 +599,9 @@ void row(std::ostream& o, const std::string& what, int threads, const std::strin
     for (std::size_t i = 0; i < modes.size(); ++i) {
       const Times& t = times[i];
       o << "| " << what << " | " << threads << " | " << depth << " | " << mode_name(modes[i])
-        << (r ? ", K/V per denoising step" : "") << " | " << fmt(t.encode) << " | "
-        << fmt(t.heads) << " | " << fmt(t.bfa, 2) << " | " << fmt(r ? t.adapt : t.backbone)
-        << " | " << fmt(r ? t.act_reference : t.act) << " | **" << fmt(total(t)) << "** | ";
+        << (r ? ", K/V per denoising step" : "") << " | " << fmt(t.encode) << " | " << fmt(t.heads)
+        << " | " << fmt(t.bfa, 2) << " | " << fmt(r ? t.adapt : t.backbone) << " | "
+        << fmt(r ? t.act_reference : t.act) << " | **" << fmt(total(t)) << "** | ";
       if (modes[i] == Mode::full) {
         o << " | |\n";
         continue;

@@ -240,8 +240,8 @@ class Mlp {
     ws.pong_.resize(max_rows, h);
     ws.gemms_.resize(layers_.size());
     for (std::size_t k = 0; k < layers_.size(); ++k)
-      ws.gemms_[k].reserve(max_rows, layers_[k].out_features(), layers_[k].in_features(),
-                           precision, layers_[k].weight.data());
+      ws.gemms_[k].reserve(max_rows, layers_[k].out_features(), layers_[k].in_features(), precision,
+                           layers_[k].weight.data());
     return ws;
   }
 

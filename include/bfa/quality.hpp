@@ -66,7 +66,7 @@ struct QualityOptions {
   Index inter_hidden = 32;     ///< Inter-IP: V·D -> inter_hidden -> V
   Activation activation = Activation::gelu;
   TrainOptions train = default_train();
-  SelectionOptions selection;           ///< α, β, SAW: paper defaults
+  SelectionOptions selection;  ///< α, β, SAW: paper defaults
   /// The trained heads' GEMM arithmetic on the held-out frames (training is fp32).
   HeadPrecision head_precision = HeadPrecision::fp32;
   std::vector<std::string> strategies;  ///< empty: strategy_names()

@@ -276,8 +276,8 @@ class HierarchicalSelector {
   }
 
   // Positions (plus base) of the k best of key[0..n) (1 <= k <= n) by (key desc, position
-  // asc), ascending, into `chosen` (room for n); `refine(pos, count)` makes the keys at the listed positions
-  // exact. Keys more than w above the approximate k-th largest T win, keys more than w
+  // asc), ascending, into `chosen` (room for n); `refine(pos, count)` makes the keys at the listed
+  // positions exact. Keys more than w above the approximate k-th largest T win, keys more than w
   // below lose; the band between is ranked on exact keys. In place, the winners become
   // +inf and the losers −inf, so one pass with the band's own threshold keeps the k.
   // Overwrites key; `chosen` may not alias band_pos_ or band_key_.
@@ -665,17 +665,17 @@ class Selector {
   std::vector<double> s_, refined_, inter_;
   Index recomputed_ = 0;
   // The float pass (Selector<float> with SAW on), all sized at construction.
-  std::vector<float> rf_;                  // R in float
-  std::vector<unsigned char> exact_;       // 1 where refined_ holds the double value
-  std::vector<Index> targets_;             // tokens to sum in double
-  std::vector<Index> extremes_;            // candidates for the min and max of R
-  std::vector<double> values_;             // their double R
-  std::vector<double> extreme_r_;          // their double R
-  std::vector<double> lo_, hi_;            // per view: exact min and max of R
-  std::vector<double> flo_, fhi_, bound_;  // per view: float min and max of R, its bound E
-  std::vector<unsigned char> known_;       // per view: lo_ and hi_ are known this call
-  std::vector<double> err_;                // per view: bound on |Ŝ − exact Ŝ|
-  detail::UseFlag busy_;                   // held by the running select
+  std::vector<float> rf_;                     // R in float
+  std::vector<unsigned char> exact_;          // 1 where refined_ holds the double value
+  std::vector<Index> targets_;                // tokens to sum in double
+  std::vector<Index> extremes_;               // candidates for the min and max of R
+  std::vector<double> values_;                // their double R
+  std::vector<double> extreme_r_;             // their double R
+  std::vector<double> lo_, hi_;               // per view: exact min and max of R
+  std::vector<double> flo_, fhi_, bound_;     // per view: float min and max of R, its bound E
+  std::vector<unsigned char> known_;          // per view: lo_ and hi_ are known this call
+  std::vector<double> err_;                   // per view: bound on |Ŝ − exact Ŝ|
+  detail::UseFlag busy_;                      // held by the running select
   const detail::Kernels* kernels_ = nullptr;  // the kernel set chosen at configuration
 };
 

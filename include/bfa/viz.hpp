@@ -151,7 +151,6 @@ inline constexpr int kCategoryColours = 8;
 /// taken modulo kCategoryColours.
 Rgb category_colour(int i) noexcept;
 
-
 /// Fills a rectangle of an Image, clipped to it (the demo paints its synthetic scenes so).
 void fill_rect(Image& image, const Rect& rect, Rgb colour) noexcept;
 
@@ -240,8 +239,8 @@ Image stack_vertical(const std::vector<Image>& images, int gap = 0, Rgb backgrou
 struct FigureStyle {
   std::string font_family = "DejaVu Sans";  ///< any fontconfig family; missing: a fallback
   double font_size = 14.0;                  ///< pixels per em of every label (4 to 128)
-  int margin = 12;  ///< blank border around the picture, in pixels
-  int gap = 8;      ///< space between views, and between a label row and what it names
+  int margin = 12;                          ///< blank border around the picture, in pixels
+  int gap = 8;  ///< space between views, and between a label row and what it names
   Rgb background = kWhite;
   Rgb foreground{34, 34, 34};  ///< text, axes and ticks
 };
@@ -338,13 +337,13 @@ inline Image render_heatmap(const ViewLayout& layout, const std::vector<double>&
 }
 
 struct OverlayOptions {
-  int cell = 16;                        ///< pixels per patch side (1 to 512)
-  std::string title;                    ///< above the views
-  std::vector<std::string> view_names;  ///< empty: "view 0", …; else one per view
-  double pruned_brightness = 0.3;       ///< pruned patches are scaled to this brightness
-  int outline_width = 2;                ///< border drawn around kept regions (0: none)
-  Rgb outline{255, 64, 0};              ///< its colour
-  Rgb canvas{200, 200, 200};            ///< a view without a camera image is this grey
+  int cell = 16;                           ///< pixels per patch side (1 to 512)
+  std::string title;                       ///< above the views
+  std::vector<std::string> view_names;     ///< empty: "view 0", …; else one per view
+  double pruned_brightness = 0.3;          ///< pruned patches are scaled to this brightness
+  int outline_width = 2;                   ///< border drawn around kept regions (0: none)
+  Rgb outline{255, 64, 0};                 ///< its colour
+  Rgb canvas{200, 200, 200};               ///< a view without a camera image is this grey
   std::vector<ImagePlacement> placements;  ///< empty, or one per view (see ImagePlacement)
   FigureStyle style;
 };

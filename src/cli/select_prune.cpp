@@ -352,8 +352,8 @@ void add_select(CLI::App& root) {
 // The default prune computes in double; a reduced head precision needs the float Pruner
 // (bfa/precision.hpp), so this path loads the heads and tokens as float and otherwise
 // prints what the double path prints, plus "head_precision".
-void prune_reduced(const SelectionArgs& args, const std::string& weights,
-                   const std::string& tokens, const OutputArgs& out, HeadPrecision precision) {
+void prune_reduced(const SelectionArgs& args, const std::string& weights, const std::string& tokens,
+                   const OutputArgs& out, HeadPrecision precision) {
   const io::TokenFile<float> t = io::load_tokens<float>(tokens);
   check_saw_limit(t.layout, tokens, !args.no_saw);
   io::HeadsExpectation expect;
@@ -373,8 +373,8 @@ void prune_reduced(const SelectionArgs& args, const std::string& weights,
     write_kept_file(out.output, t.layout, k, &w);
   };
   if (args.strategy != "bfapp") {
-    const Selection& sc =
-        cls ? pruner.select(token_map(t.tokens), token_map(t.cls)) : pruner.select(token_map(t.tokens));
+    const Selection& sc = cls ? pruner.select(token_map(t.tokens), token_map(t.cls))
+                              : pruner.select(token_map(t.tokens));
     const std::vector<float> intra = sc.intra, inter = sc.inter;
     const StrategyResult r =
         run_strategy(args, o.selection, t.layout, intra, inter, &t.tokens, nullptr);

@@ -101,8 +101,7 @@ struct Kernels {
   /// out[j] = key[idx[j]].
   void (*gather)(const double* key, const KIndex* idx, KIndex n, double* out);
   /// key[j] = ranking key of scale·r[idx[j]]; returns max_j |key[j]| (0 when n = 0).
-  double (*scaled_keys)(const double* r, const KIndex* idx, KIndex n, double scale,
-                        double* key);
+  double (*scaled_keys)(const double* r, const KIndex* idx, KIndex n, double scale, double* key);
   /// The positions i with bottom ≤ key[i] ≤ top into band (ascending; band holds n);
   /// keys above top become +inf, keys below bottom (or NaN) −inf; *above = #{+inf keys}
   /// afterwards. Returns the band's size.
@@ -114,8 +113,7 @@ struct Kernels {
                          KIndex* out);
   /// base + i of every x[i] with double(x[i]) ≥ top or ≤ bottom, ascending, into out
   /// (holds n + 1); returns how many.
-  KIndex (*outside)(const float* x, KIndex n, double top, double bottom, KIndex base,
-                    KIndex* out);
+  KIndex (*outside)(const float* x, KIndex n, double top, double bottom, KIndex base, KIndex* out);
   /// s[i] = double(x[i]); true when every x[i] is finite.
   bool (*widen_finite)(const float* x, KIndex n, double* s);
   /// y[i] = float(x[i]), rounded to nearest.

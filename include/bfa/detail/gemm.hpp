@@ -107,7 +107,9 @@ class LayerGemm {
     multiply(x, x_stride, rows, w, y, y_stride, Scalar(1));
   }
 
-  HeadPrecision precision() const noexcept { return precision_; }
+  HeadPrecision precision() const noexcept {
+    return precision_;
+  }
 
   /// y[rows, out] = x[rows, in] · w[out, in]ᵀ (y is only written).
   void assign(const Scalar* x, Index x_stride, Index rows, const Scalar* w, Scalar* y,
@@ -185,8 +187,8 @@ class LayerGemm {
   }
 
   PackedInt8 packed() const noexcept {
-    return PackedInt8{packed_w_.data(), comp_.data(), w_scale_.data(), out_, in_, packed_out_,
-                      packed_in_};
+    return PackedInt8{packed_w_.data(), comp_.data(), w_scale_.data(), out_, in_,
+                      packed_out_,      packed_in_};
   }
 
   template <class T>
@@ -196,8 +198,8 @@ class LayerGemm {
   Index out_ = 0;
   Index in_ = 0;
   HeadPrecision precision_ = HeadPrecision::fp32;
-  AlignedVector<float> rounded_w_, rounded_x_;       // bf16
-  AlignedVector<std::int8_t> packed_w_;              // int8
+  AlignedVector<float> rounded_w_, rounded_x_;  // bf16
+  AlignedVector<std::int8_t> packed_w_;         // int8
   AlignedVector<std::int32_t> comp_;
   AlignedVector<float> w_scale_, act_scale_;
   AlignedVector<std::uint8_t> act_;

@@ -25,10 +25,10 @@ namespace bfa::detail {
 
 /// Weights of one layer in the int8 kernel's layout (caller-owned buffers).
 struct PackedInt8 {
-  const std::int8_t* weights;  ///< [padded_out / 8][padded_in / 4][8][4], 32-byte aligned
-  const std::int32_t* comp;    ///< [padded_out] 128·Σ_k w[n, k]
-  const float* scale;          ///< [padded_out] per-channel weight scale (0 for a zero row)
-  KIndex out, in;              ///< the layer's shape
+  const std::int8_t* weights;    ///< [padded_out / 8][padded_in / 4][8][4], 32-byte aligned
+  const std::int32_t* comp;      ///< [padded_out] 128·Σ_k w[n, k]
+  const float* scale;            ///< [padded_out] per-channel weight scale (0 for a zero row)
+  KIndex out, in;                ///< the layer's shape
   KIndex padded_out, padded_in;  ///< out rounded up to 16, in to 4
 };
 
@@ -37,11 +37,11 @@ struct QuantKernels {
   /// Quantises rows x cols floats (row stride `stride`) per row: scale[r] = max|x|/127,
   /// dst[r·padded_cols + c] = clamp(rint(x·127/max|x|), −127, 127) + 128; columns
   /// cols..padded_cols are 128 (zero). A row of zeros gets scale 0 and all 128.
-  void (*quantize_rows)(const float* x, KIndex stride, KIndex rows, KIndex cols,
-                        KIndex padded_cols, std::uint8_t* dst, float* scale);
+  void (*quantize_rows)(const float* x, KIndex stride, KIndex rows, KIndex cols, KIndex padded_cols,
+                        std::uint8_t* dst, float* scale);
   /// y[m, n] += the int8 product above, for m < rows, n < w.out.
-  void (*gemm_int8)(const std::uint8_t* a, KIndex rows, const float* a_scale,
-                    const PackedInt8& w, float* y, KIndex y_stride);
+  void (*gemm_int8)(const std::uint8_t* a, KIndex rows, const float* a_scale, const PackedInt8& w,
+                    float* y, KIndex y_stride);
   /// dst[r, c] = bf16(src[r, c]) (round to nearest even; NaN stays NaN), as float.
   void (*round_bf16)(const float* src, KIndex src_stride, KIndex rows, KIndex cols, float* dst,
                      KIndex dst_stride);
