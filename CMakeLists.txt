@@ -100,6 +100,21 @@ if(BFA_NATIVE)
   target_compile_options(bfa PUBLIC -O3 -march=native)
 endif()
 
+# The CLI's episode files (src/cli/episode_files.cpp), which the Python module reads and
+# writes too: compiled once, position-independent, and linked into both.
+if(BFA_BUILD_CLI OR BFA_PYTHON)
+  if(NOT TARGET CLI11::CLI11)
+    find_package(CLI11 CONFIG REQUIRED)
+  endif()
+  add_library(bfa_episode_files OBJECT src/cli/episode_files.cpp)
+  set_target_properties(bfa_episode_files PROPERTIES
+    POSITION_INDEPENDENT_CODE ON
+    CXX_VISIBILITY_PRESET hidden
+    VISIBILITY_INLINES_HIDDEN ON)
+  target_link_libraries(bfa_episode_files
+    PUBLIC bfa CLI11::CLI11 nlohmann_json::nlohmann_json
+    PRIVATE bfa_project_options)
+endif()
 if(BFA_BUILD_CLI)
   add_subdirectory(src/cli)
 endif()

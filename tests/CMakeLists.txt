@@ -129,6 +129,17 @@ if(BFA_NATIVE_TESTS AND BFA_HAS_MARCH_NATIVE AND NOT BFA_NATIVE)
   gtest_discover_tests(bfa_native_tests DISCOVERY_MODE PRE_TEST TEST_PREFIX "native.")
 endif()
 bfa_add_test(bfa_strategy_tests strategies_test.cpp synthetic_test.cpp)
+
+# The executables of several files compile as unity translation units of up to five
+# files: each file spends most of its compile time on the same headers (gtest, Eigen,
+# bfa), and CI has two cores. Test files keep their helpers' names distinct for this.
+set_target_properties(bfa_core_tests bfa_io_tests bfa_strategy_tests PROPERTIES
+  UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 5)
+if(TARGET bfa_native_tests)
+  set_target_properties(bfa_native_tests PROPERTIES UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 5)
+  # Explicit instantiations stay in a file of their own.
+  set_source_files_properties(native_instantiations.cpp PROPERTIES SKIP_UNITY_BUILD_INCLUSION ON)
+endif()
 bfa_add_test(bfa_quality_tests quality_test.cpp)
 target_link_libraries(bfa_quality_tests PRIVATE nlohmann_json::nlohmann_json)
 # The fuzz harnesses (tests/fuzz/) replayed without libFuzzer, by any compiler and under

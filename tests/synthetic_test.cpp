@@ -243,18 +243,28 @@ TEST(Synthetic, TheFingersShutAtTheGraspInTheirWristCamera) {
         const double reach = (b.y1 - b.y0) / h;
         const Phase ph = f.phases[arm];
         SCOPED_TRACE("seed " + std::to_string(seed) + " arm " + std::to_string(a));
-        if (ph == Phase::idle || ph == Phase::approaching) EXPECT_NEAR(reach, 0.1, 1e-9);
-        if (ph == Phase::moving_with_object) EXPECT_NEAR(reach, 0.3, 1e-9);
-        if (ph == Phase::moving_with_object && previous == Phase::starting_operation)
+        if (ph == Phase::idle || ph == Phase::approaching) {
+          EXPECT_NEAR(reach, 0.1, 1e-9);
+        }
+        if (ph == Phase::moving_with_object) {
+          EXPECT_NEAR(reach, 0.3, 1e-9);
+        }
+        if (ph == Phase::moving_with_object && previous == Phase::starting_operation) {
           EXPECT_NEAR(before, 0.3, 1e-9);  // shut by the end of the grasp
-        if (ph == Phase::idle && previous == Phase::retracting)
+        }
+        if (ph == Phase::idle && previous == Phase::retracting) {
           EXPECT_NEAR(before, 0.1, 1e-9);  // open again by the end of the retreat
+        }
         if (ph == Phase::starting_operation) {
           EXPECT_GT(reach, 0.1 + 1e-9);  // already shutting in the phase's first frame
-          if (previous == Phase::starting_operation) EXPECT_GE(reach, before);
+          if (previous == Phase::starting_operation) {
+            EXPECT_GE(reach, before);
+          }
           ++shutting;
         }
-        if (ph == Phase::retracting && previous == Phase::retracting) EXPECT_LE(reach, before);
+        if (ph == Phase::retracting && previous == Phase::retracting) {
+          EXPECT_LE(reach, before);
+        }
         before = reach;
         previous = ph;
       }

@@ -5,8 +5,8 @@
 #                (PYTHONPATH=${PROJECT_BINARY_DIR}/python)
 #   install      ${CMAKE_INSTALL_PREFIX}/${BFA_PYTHON_INSTALL_DIR}/bfa/
 #
-# Three translation units: the core classes, the rest of the API, and the CLI's episode
-# files (compiled again here, position-independent, so the module reads what the CLI writes).
+# Two translation units, the core classes and the rest of the API, plus the CLI's episode
+# files (bfa_episode_files, shared with the CLI, so the module reads what the CLI writes).
 set(BFA_PYTHON_EXECUTABLE /usr/bin/python3 CACHE FILEPATH
     "Python interpreter the module is built for (Debian's, with numpy)")
 set(BFA_PYTHON_INSTALL_DIR lib/python3/dist-packages CACHE STRING
@@ -26,14 +26,13 @@ endif()
 set(package_dir ${PROJECT_BINARY_DIR}/python/bfa)
 pybind11_add_module(bfa_python MODULE
   module_core.cpp
-  module_extra.cpp
-  ${PROJECT_SOURCE_DIR}/src/cli/episode_files.cpp)
+  module_extra.cpp)
 set_target_properties(bfa_python PROPERTIES
   OUTPUT_NAME _bfa
   LIBRARY_OUTPUT_DIRECTORY ${package_dir})
 target_include_directories(bfa_python PRIVATE
   ${CMAKE_CURRENT_SOURCE_DIR} ${PROJECT_SOURCE_DIR}/src/cli ${BFA_DLPACK_INCLUDE_DIR})
-target_link_libraries(bfa_python PRIVATE bfa::bfa bfa::viz CLI11::CLI11 nlohmann_json::nlohmann_json)
+target_link_libraries(bfa_python PRIVATE bfa_episode_files bfa::bfa bfa::viz CLI11::CLI11 nlohmann_json::nlohmann_json)
 target_compile_options(bfa_python PRIVATE $<$<CXX_COMPILER_ID:GNU,Clang>:-Wall -Wextra>)
 
 # The pure-Python files, linked next to the extension (edits show without a rebuild; a new

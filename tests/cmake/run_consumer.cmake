@@ -2,7 +2,9 @@
 # -DMODE=package|subdirectory -DSOURCE=... -DWORK=... [-DPREFIX=...] [-DBFA_SOURCE_DIR=...]
 # [-DFLAGS=<program flags>] [-DLIB_FLAGS=<library flags, subdirectory mode>]
 file(REMOVE_RECURSE ${WORK})
+# Debug with line tables only (-g1): enough for a sanitizer report, cheaper to build.
 set(args -S ${SOURCE} -B ${WORK} -DBFA_CONSUMER_MODE=${MODE} -DCMAKE_BUILD_TYPE=Debug
+    -DCMAKE_CXX_FLAGS_DEBUG=-g1
     "-DBFA_CONSUMER_FLAGS=${FLAGS}" "-DBFA_CONSUMER_LIB_FLAGS=${LIB_FLAGS}")
 if(MODE STREQUAL "package")
   list(APPEND args -DCMAKE_PREFIX_PATH=${PREFIX})
@@ -13,7 +15,9 @@ foreach(step IN ITEMS configure build run)
   if(step STREQUAL "configure")
     execute_process(COMMAND ${CMAKE_COMMAND} ${args} RESULT_VARIABLE rc)
   elseif(step STREQUAL "build")
-    execute_process(COMMAND ${CMAKE_COMMAND} --build ${WORK} --parallel 2 RESULT_VARIABLE rc)
+    # Only the program and what it links (not bfa::viz): the test is about the ABI.
+    execute_process(COMMAND ${CMAKE_COMMAND} --build ${WORK} --target consumer --parallel 2
+                    RESULT_VARIABLE rc)
   else()
     execute_process(COMMAND ${WORK}/consumer RESULT_VARIABLE rc)
   endif()
