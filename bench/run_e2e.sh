@@ -76,7 +76,8 @@ fi
 
 if [ "${RDT:-1}" != 0 ] && [ "${FULL_DEPTH:-1}" != 0 ]; then
   $gen --policy rdt --out "$mods/rdt-full" --enc-layers 27 --backbone-layers 28
-  $run bench --policy rdt --dir "$mods/rdt-full" $common --threads "$one" --reps 1 --warmup 0 \
+  $run bench --policy rdt --dir "$mods/rdt-full" $common --threads "$one" \
+    --reps "${RDT_FULL_REPS:-1}" --warmup 0 \
     --modes full,pruned --rdt-reference "${RDT_FULL_REFERENCE:-1}" --out "$md"
   rm -rf "$mods/rdt-full"
 fi

@@ -30,6 +30,7 @@
 
 #include <algorithm>
 #include <chrono>
+#include <ctime>
 #include <cstdio>
 #include <fstream>
 #include <iostream>
@@ -528,8 +529,10 @@ double median(std::vector<double> v) {
 /// Median component times of many steps.
 struct Summary {
   std::vector<double> encode, heads, bfa, backbone, act, adapt, act_reference, total;
+  std::vector<double> total_reference;  ///< RDT: the step under the reference schedule
   long max_allocations = 0;
   void add(const Times& t) {
+    total_reference.push_back(t.total_reference());
     adapt.push_back(t.adapt);
     act_reference.push_back(t.act_reference);
     encode.push_back(t.encode);
@@ -632,7 +635,10 @@ int run_bench(const Args& a) {
       for (std::size_t i = 0; i < policies.size(); ++i) {
         for (Mode m : modes) {
           Times t;
+          const std::clock_t cpu0 = std::clock();
           policies[i]->step(m, prunings[i], t);
+          // CPU time against wall time: the share of the cores this step got.
+          const double cpu_ms = 1000.0 * double(std::clock() - cpu0) / CLOCKS_PER_SEC;
           if (rep >= 0) sums[{i, th, int(m)}].add(t);
           std::cerr << "rep " << rep << " threads " << th << " depth "
                     << depth_name(policies[i]->depths()) << " " << mode_name(m) << ": "
@@ -642,7 +648,7 @@ int run_bench(const Args& a) {
           if (reference)
             std::cerr << "; K/V per denoising step: " << fmt(t.total_reference()) << " ms, act "
                       << fmt(t.act_reference, 0);
-          std::cerr << ")\n";
+          std::cerr << "; CPU " << fmt(cpu_ms, 0) << " ms)\n";
         }
       }
     }
@@ -688,6 +694,39 @@ int run_bench(const Args& a) {
       for (std::size_t m = 0; m < modes.size(); ++m)
         c.push_back(compose(meds[0][m], meds[1][m], d1, d2, full));
       row(o, a.policy + " **composed**", th, depth_name(full) + " (composed)", modes, c, reference);
+    }
+  }
+  // Each round ran full, pruned, ... one after the other, so the ratio within a round
+  // compares steps that met the same machine; its median over rounds is the number to read
+  // on a machine whose load drifts between rounds.
+  const auto pruned = std::find(modes.begin(), modes.end(), Mode::pruned);
+  if (pruned != modes.end()) {
+    o << "\nfull / pruned per round (each round: the modes one after the other)\n\n";
+    o << "| threads | depth | round | full | pruned | full/pruned |"
+      << (reference ? " full, K/V per denoising step | pruned, K/V per denoising step | "
+                      "full/pruned, K/V per denoising step |"
+                    : "")
+      << "\n|---|---|---|---:|---:|---:|" << (reference ? "---:|---:|---:|" : "") << "\n";
+    for (int th : a.threads) {
+      for (std::size_t i = 0; i < policies.size(); ++i) {
+        const Summary& f = sums[{i, th, int(Mode::full)}];
+        const Summary& q = sums[{i, th, int(*pruned)}];
+        std::vector<double> ratio, ratio_reference;
+        for (std::size_t r = 0; r < f.total.size(); ++r) {
+          ratio.push_back(f.total[r] / q.total[r]);
+          ratio_reference.push_back(f.total_reference[r] / q.total_reference[r]);
+          o << "| " << th << " | " << depth_name(policies[i]->depths()) << " | " << r << " | "
+            << fmt(f.total[r]) << " | " << fmt(q.total[r]) << " | " << fmt(ratio.back(), 3) << "x |";
+          if (reference)
+            o << " " << fmt(f.total_reference[r]) << " | " << fmt(q.total_reference[r]) << " | "
+              << fmt(ratio_reference.back(), 3) << "x |";
+          o << "\n";
+        }
+        o << "| " << th << " | " << depth_name(policies[i]->depths()) << " | **median** | | | **"
+          << fmt(median(ratio), 3) << "x** |";
+        if (reference) o << " | | **" << fmt(median(ratio_reference), 3) << "x** |";
+        o << "\n";
+      }
     }
   }
   o << "\nheap allocations inside bfa's part of a step (max over steps): " << allocs << "\n";
