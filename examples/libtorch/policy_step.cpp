@@ -30,8 +30,8 @@
 
 #include <algorithm>
 #include <chrono>
-#include <ctime>
 #include <cstdio>
+#include <ctime>
 #include <fstream>
 #include <iostream>
 #include <limits>
@@ -58,6 +58,26 @@ using bfa::Index;
 double ms_since(Clock::time_point t0) {
   return std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
 }
+
+/// CPU time of the whole process (every thread), ms.
+double cpu_ms() {
+  timespec ts{};
+  clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &ts);
+  return 1e3 * double(ts.tv_sec) + 1e-6 * double(ts.tv_nsec);
+}
+
+/// Wall and process CPU time since start(), ms. On a shared machine the CPU time of a
+/// 1-thread step counts only the time it ran, so it moves far less with the load.
+struct Lap {
+  Clock::time_point wall0;
+  double cpu0 = 0;
+  void start() {
+    wall0 = Clock::now();
+    cpu0 = cpu_ms();
+  }
+  double wall() const { return ms_since(wall0); }
+  double cpu() const { return cpu_ms() - cpu0; }
+};
 
 template <class F>
 long count_allocations(F&& f) {
@@ -189,58 +209,71 @@ class Policy {
   /// One control step; returns the actions.
   torch::Tensor step(Mode mode, Pruning& p, Times& t) {
     c10::InferenceMode guard;
-    auto t0 = Clock::now();
+    Times& c = last_cpu;
+    c = Times{};
+    Lap lap;
+    lap.start();
     torch::Tensor tokens = encode_step();
-    t.encode = ms_since(t0);
+    t.encode = lap.wall();
+    c.encode = lap.cpu();
     torch::Tensor kept_tokens = tokens, positions = full_positions_, pos_embed = image_pos_;
     if (mode == Mode::pruned) {
-      t0 = Clock::now();
+      lap.start();
       t.allocations = count_allocations([&] { prune(tokens, p); });
-      t.bfa = ms_since(t0);
+      t.bfa = lap.wall();
+      c.bfa = lap.cpu();
     } else if (mode == Mode::scores) {
-      t0 = Clock::now();
+      lap.start();
       auto s = module_.run_method("score", tokens).toTuple();
       torch::Tensor intra = s->elements()[0].toTensor(), inter = s->elements()[1].toTensor();
-      t.heads = ms_since(t0);
-      t0 = Clock::now();
+      t.heads = lap.wall();
+      c.heads = lap.cpu();
+      lap.start();
       t.allocations = count_allocations([&] { select_and_gather(tokens, intra, inter, p); });
-      t.bfa = ms_since(t0);
+      t.bfa = lap.wall();
+      c.bfa = lap.cpu();
     }
     if (mode != Mode::full) {
       kept_tokens = p.tokens;
       positions = p.positions;
       pos_embed = p.pos_embed;
     }
-    t0 = Clock::now();
+    lap.start();
     torch::Tensor actions;
     if (policy_ == "pi0") {
       torch::Tensor cache = module_.run_method("prefix", kept_tokens, lang_, positions).toTensor();
-      t.backbone = ms_since(t0);
-      t0 = Clock::now();
+      t.backbone = lap.wall();
+      c.backbone = lap.cpu();
+      lap.start();
       actions = module_.run_method("act", cache, suffix_positions_, state_, noise_).toTensor();
     } else {
       auto cond = module_.run_method("condition", kept_tokens, pos_embed, lang_).toTuple();
       const torch::Tensor img = cond->elements()[0].toTensor(),
                           lang = cond->elements()[1].toTensor();
-      t.adapt = ms_since(t0);
+      t.adapt = lap.wall();
+      c.adapt = lap.cpu();
       auto kv = module_.run_method("kv", img, lang).toTuple();
-      t.backbone = ms_since(t0);
-      t0 = Clock::now();
+      t.backbone = lap.wall();
+      c.backbone = lap.cpu();
+      lap.start();
       actions = module_
                     .run_method("act", kv->elements()[0].toTensor(), kv->elements()[1].toTensor(),
                                 state_, noise_)
                     .toTensor();
-      t.act = ms_since(t0);
+      t.act = lap.wall();
+      c.act = lap.cpu();
       kv = {};  // the cached K/V are released before the reference schedule runs
       if (kv_per_step) {
-        t0 = Clock::now();
+        lap.start();
         last_actions_reference =
             module_.run_method("act_reference", img, lang, state_, noise_).toTensor();
-        t.act_reference = ms_since(t0);
+        t.act_reference = lap.wall();
+        c.act_reference = lap.cpu();
       }
       return actions;
     }
-    t.act = ms_since(t0);
+    t.act = lap.wall();
+    c.act = lap.cpu();
     return actions;
   }
 
@@ -248,6 +281,8 @@ class Policy {
   /// condition's K/V projected in every denoising step), timed as `act_reference`.
   bool kv_per_step = false;
   torch::Tensor last_actions_reference;
+  /// The process CPU time of each component of the last step (the fields of Times).
+  Times last_cpu;
 
   // For the check: what the step saw.
   torch::Tensor last_tokens;
@@ -628,18 +663,19 @@ int run_bench(const Args& a) {
   }
   const std::vector<Mode>& modes = a.modes;
   // summaries[policy][threads][mode]
-  std::map<std::tuple<std::size_t, int, int>, Summary> sums;
+  std::map<std::tuple<std::size_t, int, int>, Summary> sums, cpu_sums;
   for (int rep = -a.warmup; rep < a.reps; ++rep) {  // rep < 0: warm-up, not recorded
     for (int th : a.threads) {
       at::set_num_threads(th);
       for (std::size_t i = 0; i < policies.size(); ++i) {
         for (Mode m : modes) {
           Times t;
-          const std::clock_t cpu0 = std::clock();
           policies[i]->step(m, prunings[i], t);
-          // CPU time against wall time: the share of the cores this step got.
-          const double cpu_ms = 1000.0 * double(std::clock() - cpu0) / CLOCKS_PER_SEC;
-          if (rep >= 0) sums[{i, th, int(m)}].add(t);
+          const Times& c = policies[i]->last_cpu;
+          if (rep >= 0) {
+            sums[{i, th, int(m)}].add(t);
+            cpu_sums[{i, th, int(m)}].add(c);
+          }
           std::cerr << "rep " << rep << " threads " << th << " depth "
                     << depth_name(policies[i]->depths()) << " " << mode_name(m) << ": "
                     << fmt(t.total()) << " ms (encode " << fmt(t.encode, 0) << ", backbone "
@@ -648,7 +684,9 @@ int run_bench(const Args& a) {
           if (reference)
             std::cerr << "; K/V per denoising step: " << fmt(t.total_reference()) << " ms, act "
                       << fmt(t.act_reference, 0);
-          std::cerr << "; CPU " << fmt(cpu_ms, 0) << " ms)\n";
+          // CPU time against wall time: the share of the cores this step got.
+          std::cerr << "; CPU " << fmt(c.total() + (reference ? c.act_reference : 0), 0)
+                    << " ms)\n";
         }
       }
     }
@@ -675,6 +713,10 @@ int run_bench(const Args& a) {
         allocs = std::max(allocs, t.back().allocations);
       }
       row(o, a.policy + " measured", th, depth_name(policies[i]->depths()), modes, t, reference);
+      std::vector<Times> tc;
+      for (Mode m : modes) tc.push_back(cpu_sums[{i, th, int(m)}].med());
+      row(o, a.policy + " measured, CPU time", th, depth_name(policies[i]->depths()), modes, tc,
+          reference);
       // The encoder does the same work in every mode: the composition uses the median
       // of all its samples, so that its noise (multiplied by the layer count) does not
       // masquerade as a difference between the modes.
@@ -700,8 +742,10 @@ int run_bench(const Args& a) {
   // compares steps that met the same machine; its median over rounds is the number to read
   // on a machine whose load drifts between rounds.
   const auto pruned = std::find(modes.begin(), modes.end(), Mode::pruned);
-  if (pruned != modes.end()) {
-    o << "\nfull / pruned per round (each round: the modes one after the other)\n\n";
+  auto per_round = [&](std::map<std::tuple<std::size_t, int, int>, Summary>& by, const char* what) {
+    if (pruned == modes.end()) return;
+    o << "\nfull / pruned per round, " << what
+      << " (each round: the modes one after the other)\n\n";
     o << "| threads | depth | round | full | pruned | full/pruned |"
       << (reference ? " full, K/V per denoising step | pruned, K/V per denoising step | "
                       "full/pruned, K/V per denoising step |"
@@ -709,14 +753,15 @@ int run_bench(const Args& a) {
       << "\n|---|---|---|---:|---:|---:|" << (reference ? "---:|---:|---:|" : "") << "\n";
     for (int th : a.threads) {
       for (std::size_t i = 0; i < policies.size(); ++i) {
-        const Summary& f = sums[{i, th, int(Mode::full)}];
-        const Summary& q = sums[{i, th, int(*pruned)}];
+        const Summary& f = by[{i, th, int(Mode::full)}];
+        const Summary& q = by[{i, th, int(*pruned)}];
         std::vector<double> ratio, ratio_reference;
         for (std::size_t r = 0; r < f.total.size(); ++r) {
           ratio.push_back(f.total[r] / q.total[r]);
           ratio_reference.push_back(f.total_reference[r] / q.total_reference[r]);
           o << "| " << th << " | " << depth_name(policies[i]->depths()) << " | " << r << " | "
-            << fmt(f.total[r]) << " | " << fmt(q.total[r]) << " | " << fmt(ratio.back(), 3) << "x |";
+            << fmt(f.total[r]) << " | " << fmt(q.total[r]) << " | " << fmt(ratio.back(), 3)
+            << "x |";
           if (reference)
             o << " " << fmt(f.total_reference[r]) << " | " << fmt(q.total_reference[r]) << " | "
               << fmt(ratio_reference.back(), 3) << "x |";
@@ -728,7 +773,9 @@ int run_bench(const Args& a) {
         o << "\n";
       }
     }
-  }
+  };
+  per_round(sums, "wall time (ms)");
+  per_round(cpu_sums, "process CPU time (ms; with 1 thread, the time the step ran)");
   o << "\nheap allocations inside bfa's part of a step (max over steps): " << allocs << "\n";
   std::cout << o.str();
   if (!a.out.empty()) std::ofstream(a.out, std::ios::app) << o.str();
