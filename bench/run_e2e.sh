@@ -2,8 +2,9 @@
 # End-to-end benchmark of bfa inside a LibTorch runtime (examples/libtorch): one control
 # step of the pi0- and RDT-shaped policies at the real widths, with and without bfa,
 # 1 and 2 threads, the modes interleaved step by step in one process. Full depth is
-# composed from two measured depths (per-layer cost = difference), and one step of each
-# policy is also measured at full depth to show that the composition holds. Then the
+# composed from two measured depths (per-layer cost = difference), and each policy is
+# also measured at full depth (full and pruned steps interleaved round by round; the
+# ratio of every round and its median, in wall and in process CPU time). Then the
 # prune-ratio curve (beta 0 -> 0.8) as a PNG. RDT's rows come in two schedules: the
 # condition's K/V computed once per control step (a caching runtime) and projected again
 # in every denoising step (the published inference code).
@@ -16,7 +17,9 @@
 #        full-depth steps, SWEEP=0 to skip the curve, DTYPE=f32|bf16 (weights and encoder
 #        output; default bf16 where the CPU has AVX-512 BF16, else f32: without it
 #        LibTorch 1.13's bf16 GEMM is ~60x slower than its f32 one), MALLOC=keep|default
-#        (policy_step --malloc), PI0=0 / RDT=0 to skip a policy, RDT_FULL_REFERENCE=0 to
+#        (policy_step --malloc), PI0=0 / RDT=0 to skip a policy, RDT_FULL_REPS (rounds of
+#        the full-depth RDT step, default 1; each takes ~10 min on one core of a 2-core
+#        AVX2 machine), RDT_FULL_REFERENCE=0 to
 #        time only the K/V-caching schedule in the full-depth RDT step, RDT_COMPOSED=0 to
 #        run only RDT's full-depth step. Weight files go to OUT_DIR/modules and are deleted at
 #        the end (layers within a stack share one weight set, --tie).

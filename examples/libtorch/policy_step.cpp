@@ -20,8 +20,10 @@
 ///   policy_step sweep --policy P --dir DIR --dir2 DIR2 --betas 0,0.1,...
 ///                     [--threads 2] [--reps R] [--png FILE] [--out FILE.md]
 ///
-/// `bench` with two directories (the same policy at two depths) also composes the step
-/// at full depth from the per-layer costs (difference of the two depths).
+/// `bench` reports every component's wall and process CPU time (medians) and the full /
+/// pruned ratio of every round; with two directories (the same policy at two depths) it
+/// also composes the step at full depth from the per-layer costs (difference of the two
+/// depths).
 
 #include <ATen/Parallel.h>
 #include <cairo.h>
@@ -705,7 +707,7 @@ int run_bench(const Args& a) {
   o << "|---|---|---|---|---|---|---|---|---|---|---|---|\n";
   long allocs = 0;
   for (int th : a.threads) {
-    std::vector<std::vector<Times>> meds;
+    std::vector<std::vector<Times>> meds, meds_cpu;
     for (std::size_t i = 0; i < policies.size(); ++i) {
       std::vector<Times> t;
       for (Mode m : modes) {
@@ -720,22 +722,30 @@ int run_bench(const Args& a) {
       // The encoder does the same work in every mode: the composition uses the median
       // of all its samples, so that its noise (multiplied by the layer count) does not
       // masquerade as a difference between the modes.
-      std::vector<double> enc;
+      std::vector<double> enc, enc_cpu;
       for (Mode m : modes) {
         const auto& e = sums[{i, th, int(m)}].encode;
         enc.insert(enc.end(), e.begin(), e.end());
+        const auto& ec = cpu_sums[{i, th, int(m)}].encode;
+        enc_cpu.insert(enc_cpu.end(), ec.begin(), ec.end());
       }
       for (Times& x : t) x.encode = median(enc);
+      for (Times& x : tc) x.encode = median(enc_cpu);
       meds.push_back(t);
+      meds_cpu.push_back(tc);
     }
     if (policies.size() == 2) {
       const auto& d1 = policies[0]->depths();
       const auto& d2 = policies[1]->depths();
       const auto full = full_depth(a.policy);
-      std::vector<Times> c;
-      for (std::size_t m = 0; m < modes.size(); ++m)
+      std::vector<Times> c, cc;
+      for (std::size_t m = 0; m < modes.size(); ++m) {
         c.push_back(compose(meds[0][m], meds[1][m], d1, d2, full));
+        cc.push_back(compose(meds_cpu[0][m], meds_cpu[1][m], d1, d2, full));
+      }
       row(o, a.policy + " **composed**", th, depth_name(full) + " (composed)", modes, c, reference);
+      row(o, a.policy + " **composed**, CPU time", th, depth_name(full) + " (composed)", modes, cc,
+          reference);
     }
   }
   // Each round ran full, pruned, ... one after the other, so the ratio within a round
