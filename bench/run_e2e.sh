@@ -18,7 +18,7 @@
 #        output; default bf16 where the CPU has AVX-512 BF16, else f32: without it
 #        LibTorch 1.13's bf16 GEMM is ~60x slower than its f32 one), MALLOC=keep|default
 #        (policy_step --malloc), PI0=0 / RDT=0 to skip a policy, RDT_FULL_REPS (rounds of
-#        the full-depth RDT step, default 1; each takes ~10 min on one core of a 2-core
+#        the full-depth RDT step, default 1; each takes 7-9 min (f32, 1 thread) on a shared 2-core
 #        AVX2 machine), RDT_FULL_REFERENCE=0 to
 #        time only the K/V-caching schedule in the full-depth RDT step, RDT_COMPOSED=0 to
 #        run only RDT's full-depth step. Weight files go to OUT_DIR/modules and are deleted at
