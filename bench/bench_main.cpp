@@ -9,6 +9,7 @@
 #include <Eigen/Core>
 
 #include "bfa/detail/dispatch.hpp"
+#include "bfa/precision.hpp"
 
 namespace {
 
@@ -42,6 +43,11 @@ int main(int argc, char** argv) {
 #endif
   benchmark::AddCustomContext("eigen_simd", Eigen::SimdInstructionSetsInUse());
   benchmark::AddCustomContext("bfa_isa", bfa::to_string(bfa::active_isa()));
+  benchmark::AddCustomContext(
+      "bfa_head_precision_run",
+      std::string("bf16 -> ") + bfa::to_string(bfa::running_head_precision(bfa::HeadPrecision::bf16)) +
+          ", int8 -> " + bfa::to_string(bfa::running_head_precision(bfa::HeadPrecision::int8)) +
+          " (unless forced)");
   benchmark::AddCustomContext("blas_core", blas_core());
   benchmark::AddCustomContext("OPENBLAS_CORETYPE", env_or("OPENBLAS_CORETYPE", "(unset)"));
   benchmark::AddCustomContext("OPENBLAS_L2_SIZE", env_or("OPENBLAS_L2_SIZE", "(unset)"));

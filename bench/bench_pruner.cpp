@@ -94,54 +94,57 @@ void prune_over_floor(benchmark::State& state, const Shape& shape) {
   state.SetItemsProcessed(state.iterations() * N);
 }
 
-// The three head precisions side by side: each iteration times one prune in fp32, bf16
-// and int8 (in that order, the same tokens), so all three see the same machine state.
-// Reports the p50 (thread CPU time) of each and `fp32/bf16`, `fp32/int8`: the medians of
-// the per-iteration speed-ups over fp32.
+// The head precisions side by side: each iteration times one prune in fp32, bf16, int8
+// (as a user gets them: each falls back to fp32 where this CPU runs it slower,
+// precision.hpp) and forced bf16 (the emulation: operands rounded, then the fp32 GEMM), in
+// that order, on the same tokens, so all see the same machine state. Reports the p50
+// (thread CPU time) of each and `fp32/bf16`, `fp32/int8`, `fp32/bf16_forced`: the medians
+// of the per-iteration speed-ups over fp32. The label says what bf16 and int8 ran.
 void prune_precisions(benchmark::State& state, const Shape& shape) {
   const ViewLayout layout = shape.layout();
   const Index N = layout.num_tokens(), D = shape.dim;
-  const HeadPrecision modes[3] = {HeadPrecision::fp32, HeadPrecision::bf16, HeadPrecision::int8};
+  constexpr int kModes = 4;
+  const HeadPrecision modes[kModes] = {HeadPrecision::fp32, HeadPrecision::bf16,
+                                       HeadPrecision::int8, HeadPrecision::bf16};
+  const char* names[kModes] = {"fp32", "bf16", "int8", "bf16_forced"};
   std::vector<Pruner<float>> pruners;
-  for (HeadPrecision p : modes) {
+  for (int i = 0; i < kModes; ++i) {
     PrunerOptions o{shape.selection(), 1, 1};
-    o.head_precision = p;
+    o.head_precision = modes[i];
+    o.force_head_precision = i == 3;
     pruners.emplace_back(shape.heads(), layout, o);
   }
+  state.SetLabel(std::string("bf16 runs ") + to_string(pruners[1].head_precision()) +
+                 ", int8 runs " + to_string(pruners[2].head_precision()));
   const RowMatrixXf& x = cached_tokens(N, D);
   RowMatrixXf out(pruners[0].output_size(), D);
-  std::vector<double> t[3], r_bf16, r_int8;
+  std::vector<double> t[kModes], r[kModes];
   const auto n = std::size_t(std::min<benchmark::IterationCount>(state.max_iterations, 1 << 20));
-  for (auto& v : t) v.reserve(n);
-  r_bf16.reserve(n);
-  r_int8.reserve(n);
+  for (int i = 0; i < kModes; ++i) t[i].reserve(n), r[i].reserve(n);
   for (auto& p : pruners) p.prune(token_map(x), mutable_token_map(out));  // warm, untimed
   for (auto _ : state) {
-    double dt[3];
-    for (int i = 0; i < 3; ++i) {
+    double dt[kModes], sum = 0;
+    for (int i = 0; i < kModes; ++i) {
       const double t0 = thread_seconds();
       const Selection& s = pruners[std::size_t(i)].prune(token_map(x), mutable_token_map(out));
       benchmark::DoNotOptimize(&s);
       benchmark::ClobberMemory();
       dt[i] = thread_seconds() - t0;
+      sum += dt[i];
     }
-    state.SetIterationTime(dt[0] + dt[1] + dt[2]);
-    if (r_int8.size() < r_int8.capacity()) {
-      for (int i = 0; i < 3; ++i) t[i].push_back(dt[i]);
-      r_bf16.push_back(dt[0] / dt[1]);
-      r_int8.push_back(dt[0] / dt[2]);
-    }
+    state.SetIterationTime(sum);
+    if (t[0].size() < t[0].capacity())
+      for (int i = 0; i < kModes; ++i) t[i].push_back(dt[i]), r[i].push_back(dt[0] / dt[i]);
   }
   const auto median = [](std::vector<double>& v) {
     std::nth_element(v.begin(), v.begin() + std::ptrdiff_t(v.size() / 2), v.end());
     return v[v.size() / 2];
   };
-  if (r_int8.empty()) return;
-  state.counters["fp32_cpu_p50_us"] = median(t[0]) * 1e6;
-  state.counters["bf16_cpu_p50_us"] = median(t[1]) * 1e6;
-  state.counters["int8_cpu_p50_us"] = median(t[2]) * 1e6;
-  state.counters["fp32/bf16"] = median(r_bf16);
-  state.counters["fp32/int8"] = median(r_int8);
+  if (t[0].empty()) return;
+  for (int i = 0; i < kModes; ++i) {
+    state.counters[std::string(names[i]) + "_cpu_p50_us"] = median(t[i]) * 1e6;
+    if (i > 0) state.counters[std::string("fp32/") + names[i]] = median(r[i]);
+  }
   state.counters["K"] = double(pruners[0].output_size());
 }
 
@@ -150,6 +153,7 @@ void prune_in(benchmark::State& state, const Shape& shape, HeadPrecision p) {
   const ViewLayout layout = shape.layout();
   PrunerOptions o{shape.selection(), 1, 1};
   o.head_precision = p;
+  o.force_head_precision = true;  // the precision's own arithmetic, even where it is slower
   Pruner<float> pruner(shape.heads(), layout, o);
   const RowMatrixXf& x = cached_tokens(layout.num_tokens(), shape.dim);
   RowMatrixXf out(pruner.output_size(), shape.dim);

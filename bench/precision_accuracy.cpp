@@ -1,7 +1,9 @@
 // The accuracy cost of the reduced-precision heads (docs/performance.md,
 // "Reduced-precision heads"): on seeded observations at the VLA shapes, how many of the
 // K kept tokens differ from the fp32 prune's and how far the scores move; then the demo's
-// held-out recall (quality.hpp) with its trained heads in each precision.
+// held-out recall (quality.hpp) with its trained heads in each precision. Each precision
+// is forced (PrunerOptions::force_head_precision): its own arithmetic, not the fp32 a
+// CPU without fast instructions for it falls back to.
 //
 //   bfa_precision_accuracy [observations (default 20)] [--no-demo]
 //
@@ -51,6 +53,7 @@ void kept_tokens(int observations) {
     for (HeadPrecision p : {HeadPrecision::fp32, HeadPrecision::bf16, HeadPrecision::int8}) {
       PrunerOptions o{shape.selection(), 1, 1};
       o.head_precision = p;
+      o.force_head_precision = true;  // the precision's own answers, not the fallback
       pruners.emplace_back(heads, layout, o);
     }
     Stats st[3];
@@ -96,6 +99,7 @@ void demo_recall() {
     o.strategies = {"bfapp"};
     o.timing_repeats = 1;
     o.head_precision = p;
+    o.force_head_precision = true;
     const QualityReport r = run_quality(o);
     const QualityRow& row = r.rows.front();
     if (p == HeadPrecision::fp32) ref = row.recall;
@@ -124,8 +128,11 @@ int main(int argc, char** argv) {
   }
   std::printf(
       "kernel set: %s; %d seeded observations per shape (tokens uniform in [-1, 1), "
-      "the benchmarks' heads)\n\n",
-      bfa::to_string(bfa::active_isa()), observations);
+      "the benchmarks' heads); each precision forced (unforced, bf16 runs %s and int8 "
+      "runs %s here)\n\n",
+      bfa::to_string(bfa::active_isa()), observations,
+      bfa::to_string(bfa::running_head_precision(bfa::HeadPrecision::bf16)),
+      bfa::to_string(bfa::running_head_precision(bfa::HeadPrecision::int8)));
   bfa::bench::kept_tokens(observations);
   if (demo) bfa::bench::demo_recall();
   return 0;

@@ -61,7 +61,9 @@ TEST(Allocations, ReducedPrecisionPruneDoesNotAllocate) {
     o.max_batch = B;
     o.threads = 2;
     o.head_precision = p;
+    o.force_head_precision = true;  // the reduced arithmetic on every set
     Pruner<float> pruner(heads, layout, o);
+    ASSERT_EQ(pruner.head_precision(), p);
     RowMatrixXf out(B * pruner.output_size(), D);
     RowMatrixX<Eigen::bfloat16> bf_out(pruner.output_size(), D);
     pruner.prune_batch(B, token_map(tokens), mutable_token_map(out));  // workers are up

@@ -51,17 +51,22 @@ TEST(Cli, PruneInReducedHeadPrecision) {
   ASSERT_EQ(ref.status, 0) << ref.err;
   const auto want = nlohmann::json::parse(ref.out)["kept"].get<std::vector<Index>>();
   EXPECT_FALSE(nlohmann::json::parse(ref.out).contains("head_precision"));
-  for (const char* p : {"bf16", "int8"}) {
-    const CliRun r = bfa_cli(std::string("prune --precision ") + p + args);
-    ASSERT_EQ(r.status, 0) << r.err;
-    const auto j = nlohmann::json::parse(r.out);
-    EXPECT_EQ(j["head_precision"].get<std::string>(), p);
-    const auto got = j["kept"].get<std::vector<Index>>();
-    ASSERT_EQ(got.size(), want.size());
-    std::size_t same = 0;
-    for (Index g : got) same += std::count(want.begin(), want.end(), g);
-    EXPECT_GE(same + 3, want.size()) << p;
-  }
+  // Without --force-precision a precision this CPU runs slower than fp32 falls back
+  // (head_precision_run says so; the child sees this process's BFA_ISA).
+  for (const char* p : {"bf16", "int8"})
+    for (const char* force : {"", " --force-precision"}) {
+      const CliRun r = bfa_cli(std::string("prune --precision ") + p + force + args);
+      ASSERT_EQ(r.status, 0) << r.err;
+      const auto j = nlohmann::json::parse(r.out);
+      EXPECT_EQ(j["head_precision"].get<std::string>(), p);
+      const HeadPrecision runs = running_head_precision(parse_head_precision(p), *force != '\0');
+      EXPECT_EQ(j["head_precision_run"].get<std::string>(), to_string(runs)) << p << force;
+      const auto got = j["kept"].get<std::vector<Index>>();
+      ASSERT_EQ(got.size(), want.size());
+      std::size_t same = 0;
+      for (Index g : got) same += std::count(want.begin(), want.end(), g);
+      EXPECT_GE(same + 3, want.size()) << p << force;
+    }
   const CliRun bad = bfa_cli("prune --precision fp16" + args);
   EXPECT_EQ(bad.status, 2);
   EXPECT_NE(bad.err.find("fp16"), std::string::npos) << bad.err;

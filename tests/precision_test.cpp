@@ -47,7 +47,8 @@ std::vector<float> random_floats(std::mt19937_64& rng, std::size_t n, float lo, 
   return v;
 }
 
-// Weight quantisation by definition: per row, q = clamp(round-half-even(w·63/max|w|)).
+// Quantisation by definition: per row, q = clamp(round-half-even(w·levels/max|w|)) (64
+// levels for weights, 63 for activations).
 std::vector<int> quantize_oracle(const float* row, KIndex n, int levels, float* scale) {
   float m = 0;
   for (KIndex k = 0; k < n; ++k) m = std::max(m, std::abs(row[k]));
@@ -125,31 +126,32 @@ TEST(Precision, Bf16RoundingAgreesWithTheDefinition) {
 }
 
 TEST(Precision, Int8HandWorked) {
-  // w = [1, -2, 0.5]: max 2, q = round([31.5, -63, 15.75]) = [32 (half to even), -63, 16].
-  // x = [1, 2, -4]: max 4, q = round([31.75, 63.5, -127]) = [32, 64 (half to even), -127].
-  // Σ q_x·q_w = 1024 − 4032 − 2032 = −5040; y = bias + (−5040·(2/63))·(4/127) ≈ −5.04
-  // (the exact product is 1 − 4 − 2 = −5).
-  const std::vector<float> w{1.0f, -2.0f, 0.5f};
+  // w = [1, -2, 0.515625]: max 2, q = rint(w·64/2) = [32, -64, 16 (16.5: half to even)].
+  // x = [1, 2, -4]: max 4, q = rint(x·63/4) = [16 (15.75), 32 (31.5: half to even), -63],
+  // stored + 64. Σ q_x·q_w = 512 − 2048 − 1008 = −2544; y = bias + (−2544·(2/64))·(4/63)
+  // ≈ −5.048 + bias (the exact product is 1 − 4 − 2.0625 = −5.0625).
+  const std::vector<float> w{1.0f, -2.0f, 0.515625f};
   Int8Layer layer(w, 1, 3);
+  ASSERT_EQ(layer.packed.padded_in, 8);  // the depth is padded to 8
   EXPECT_EQ(layer.w[0], 32);
-  EXPECT_EQ(layer.w[1], -63);
+  EXPECT_EQ(layer.w[1], -64);
   EXPECT_EQ(layer.w[2], 16);
   EXPECT_EQ(layer.w[3], 0);  // depth padding
-  EXPECT_EQ(layer.comp[0], 128 * (32 - 63 + 16));
+  EXPECT_EQ(layer.comp[0], 64 * (32 - 64 + 16));
   const float x[3] = {1.0f, 2.0f, -4.0f};
-  std::uint8_t a[4];
+  std::uint8_t a[8];
   float as = 0;
   const auto& k = detail::quant_kernels();
-  k.quantize_rows(x, 3, 1, 3, 4, a, &as);
-  EXPECT_EQ(a[0], 128 + 32);
-  EXPECT_EQ(a[1], 128 + 64);
-  EXPECT_EQ(a[2], 128 - 127);
-  EXPECT_EQ(a[3], 128);
-  EXPECT_EQ(as, 4.0f / 127.0f);
+  k.quantize_rows(x, 3, 1, 3, 8, a, &as);
+  EXPECT_EQ(a[0], 64 + 16);
+  EXPECT_EQ(a[1], 64 + 32);
+  EXPECT_EQ(a[2], 64 - 63);
+  for (int c = 3; c < 8; ++c) EXPECT_EQ(a[c], 64) << c;
+  EXPECT_EQ(as, 4.0f / 63.0f);
   float y = 0.25f;
   k.gemm_int8(a, 1, &as, layer.packed, &y, 1);
-  EXPECT_EQ(y, 0.25f + (-5040.0f * (2.0f / 63.0f)) * (4.0f / 127.0f));
-  EXPECT_NEAR(y, 0.25f - 5.0f, 0.05f);
+  EXPECT_EQ(y, 0.25f + (-2544.0f * (2.0f / 64.0f)) * (4.0f / 63.0f));
+  EXPECT_NEAR(y, 0.25f - 5.0625f, 0.05f);
 }
 
 TEST(Precision, Int8ZeroRowsAndPeaks) {
@@ -158,21 +160,75 @@ TEST(Precision, Int8ZeroRowsAndPeaks) {
   Int8Layer layer(w, 2, 4);
   EXPECT_EQ(layer.scale[0], 0.0f);
   const float x[8] = {0, 0, 0, 0, -1, 0.5f, 0.25f, 1};
-  std::uint8_t a[8];
+  std::uint8_t a[16];
   float as[2];
-  detail::quant_kernels().quantize_rows(x, 4, 2, 4, 4, a, as);
+  detail::quant_kernels().quantize_rows(x, 4, 2, 4, 8, a, as);
   EXPECT_EQ(as[0], 0.0f);
-  for (int i = 0; i < 4; ++i) EXPECT_EQ(a[i], 128);
-  EXPECT_EQ(a[4], 1);    // −1 → −127
-  EXPECT_EQ(a[7], 255);  // +1 → 127
+  for (int i = 0; i < 8; ++i) EXPECT_EQ(a[i], 64);
+  EXPECT_EQ(a[8], 1);     // −1 → −63
+  EXPECT_EQ(a[11], 127);  // +1 → 63
   float y[4] = {1, 2, 3, 4};
   detail::quant_kernels().gemm_int8(a, 2, as, layer.packed, y, 2);
   EXPECT_EQ(y[0], 1.0f);
   EXPECT_EQ(y[1], 2.0f);
   EXPECT_EQ(y[2], 3.0f);
-  // Row 1 · w row 1: q_w = [0, 63, −63, 21], q_x = [−127, 64, 32, 127] (63.5 → 64).
-  const int sum = 63 * 64 - 63 * 32 + 21 * 127;
-  EXPECT_EQ(y[3], 4.0f + (float(sum) * (3.0f / 63.0f)) * (1.0f / 127.0f));
+  // Row 1 · w row 1: q_w = [0, 64, −64, 21 (21.33)], q_x = [−63, 32 (31.5), 16 (15.75), 63].
+  const int sum = 64 * 32 - 64 * 16 + 21 * 63;
+  EXPECT_EQ(y[3], 4.0f + (float(sum) * (3.0f / 64.0f)) * (1.0f / 63.0f));
+}
+
+// detail/quant.hpp's bound, reached: rows of +1 (u = 127) against channels of +1 and −1
+// (q_w = ±64) put 4·127·64 = 32512 into every int16 lane of the AVX2 kernel, and rows of
+// −1 (u = 1) and mixed signs the other corners. A lane that saturated (as 8-bit
+// activations, u up to 255, would) or wrapped would change the sums: the bits must be the
+// oracle's, at depths with every tail.
+TEST(Precision, Int8SixteenBitSumsReachTheirBoundWithoutSaturating) {
+  const auto& k = detail::quant_kernels();
+  for (KIndex in : {KIndex(8), KIndex(13), KIndex(1152)}) {
+    const KIndex out = 18, rows = 4;
+    std::vector<float> w(std::size_t(out * in));
+    for (KIndex n = 0; n < out; ++n)
+      for (KIndex c = 0; c < in; ++c)
+        w[std::size_t(n * in + c)] = n % 3 == 0 ? 1.0f : n % 3 == 1 ? -1.0f : (c % 2 ? 1.0f : -1.0f);
+    std::vector<float> x(std::size_t(rows * in));
+    for (KIndex r = 0; r < rows; ++r)
+      for (KIndex c = 0; c < in; ++c)
+        x[std::size_t(r * in + c)] = r == 0 ? 1.0f : r == 1 ? -1.0f : r == 2 ? (c % 2 ? 1.0f : -1.0f)
+                                                                        : (c % 4 < 2 ? 1.0f : -1.0f);
+    Int8Layer layer(w, out, in);
+    const KIndex pin = layer.packed.padded_in;
+    std::vector<std::uint8_t> a(std::size_t(rows * pin));
+    std::vector<float> as(static_cast<std::size_t>(rows));
+    k.quantize_rows(x.data(), in, rows, in, pin, a.data(), as.data());
+    EXPECT_EQ(int(a[0]), 127);
+    std::vector<float> y(std::size_t(rows * out), 0.0f);
+    k.gemm_int8(a.data(), rows, as.data(), layer.packed, y.data(), out);
+    for (KIndex r = 0; r < rows; ++r)
+      for (KIndex n = 0; n < out; ++n) {
+        long long s = 0;
+        for (KIndex c = 0; c < in; ++c)
+          s += (x[std::size_t(r * in + c)] > 0 ? 63LL : -63LL) *
+               (w[std::size_t(n * in + c)] > 0 ? 64LL : -64LL);
+        const float want = 0.0f + (float(s) * (1.0f / 64.0f)) * (1.0f / 63.0f);
+        ASSERT_EQ(y[std::size_t(r * out + n)], want) << "in " << in << " at " << r << ", " << n;
+      }
+  }
+}
+
+TEST(Precision, Int8RefusesLayersTooDeepForInt32Sums) {
+  const auto mlp = Mlp<float>::random({detail::kInt8MaxDepth + 1, 1}, Activation::gelu, 1);
+  try {
+    mlp.make_workspace(1, HeadPrecision::int8);
+    FAIL() << "a layer of " << detail::kInt8MaxDepth + 1 << " inputs was accepted";
+  } catch (const InvalidArgument& e) {
+    EXPECT_NE(std::string(e.what()).find(std::to_string(detail::kInt8MaxDepth + 1)),
+              std::string::npos)
+        << e.what();
+    EXPECT_NE(std::string(e.what()).find(std::to_string(detail::kInt8MaxDepth)),
+              std::string::npos)
+        << e.what();
+  }
+  EXPECT_NO_THROW(mlp.make_workspace(1, HeadPrecision::bf16));
 }
 
 // The int8 GEMM against the formulas of detail/quant.hpp computed from scratch (no
@@ -189,7 +245,9 @@ TEST(Precision, Int8GemmAgreesWithTheOracleBitForBit) {
     if (trial % 5 == 0) x[std::size_t(rng() % x.size())] = 40.0f;  // an outlier
     std::vector<float> y0 = random_floats(rng, std::size_t(rows * y_stride), -1, 1);
     Int8Layer layer(w, out, in);
-    const KIndex pin = (in + 3) / 4 * 4;
+    const KIndex pin = layer.packed.padded_in;
+    ASSERT_EQ(pin % detail::kInt8DepthStep, 0);
+    ASSERT_GE(pin, in);
     std::vector<std::uint8_t> a(static_cast<std::size_t>(rows * pin));
     std::vector<float> as(static_cast<std::size_t>(rows));
     k.quantize_rows(x.data(), x_stride, rows, in, pin, a.data(), as.data());
@@ -198,13 +256,14 @@ TEST(Precision, Int8GemmAgreesWithTheOracleBitForBit) {
     std::vector<std::vector<int>> qw;
     std::vector<float> sw(static_cast<std::size_t>(out));
     for (KIndex n = 0; n < out; ++n)
-      qw.push_back(quantize_oracle(w.data() + n * in, in, 63, &sw[std::size_t(n)]));
+      qw.push_back(quantize_oracle(w.data() + n * in, in, 64, &sw[std::size_t(n)]));
     for (KIndex m = 0; m < rows; ++m) {
       float sx = 0;
-      const std::vector<int> qx = quantize_oracle(x.data() + m * x_stride, in, 127, &sx);
+      const std::vector<int> qx = quantize_oracle(x.data() + m * x_stride, in, 63, &sx);
       ASSERT_EQ(as[std::size_t(m)], sx);
       for (KIndex c = 0; c < in; ++c)
-        ASSERT_EQ(int(a[std::size_t(m * pin + c)]), qx[std::size_t(c)] + 128);
+        ASSERT_EQ(int(a[std::size_t(m * pin + c)]), qx[std::size_t(c)] + 64);
+      for (KIndex c = in; c < pin; ++c) ASSERT_EQ(int(a[std::size_t(m * pin + c)]), 64);
       for (KIndex n = 0; n < out; ++n) {
         long long s = 0;
         for (KIndex c = 0; c < in; ++c)
@@ -278,10 +337,13 @@ TEST(Precision, KeptTokensStayWithinTheBoundAtPi0) {
   PrunerOptions o;
   o.selection.alpha = {0.3, 0.2, 0.2};
   Pruner<float> fp32(heads, layout, o);
+  o.force_head_precision = true;  // their own arithmetic on every set, not the fallback
   o.head_precision = HeadPrecision::bf16;
   Pruner<float> bf16(heads, layout, o);
   o.head_precision = HeadPrecision::int8;
   Pruner<float> int8(heads, layout, o);
+  ASSERT_EQ(bf16.head_precision(), HeadPrecision::bf16);
+  ASSERT_EQ(int8.head_precision(), HeadPrecision::int8);
   const Index K = fp32.output_size();
   std::mt19937_64 rng(2024);
   std::uniform_real_distribution<float> u(-1.0f, 1.0f);
@@ -317,6 +379,52 @@ TEST(Precision, KeptTokensStayWithinTheBoundAtPi0) {
   const VectorX<float> s8 = Eigen::Map<const VectorX<float>>(int8.select(token_map(t)).intra.data(),
                                                  layout.num_tokens());
   EXPECT_GT((s32 - s8).cwiseAbs().maxCoeff(), 0.0f);
+}
+
+// The fallback (precision.hpp): a reduced precision runs only where the active set runs it
+// faster than fp32, else the fp32 heads run, with fp32's bits; forced, it always runs.
+// ctest runs this once per kernel set, so both sides of the int8 rule are exercised.
+TEST(Precision, FallsBackToFp32WhereTheSetRunsItSlower) {
+  const bool int8_fast = active_isa() != Isa::baseline;
+  EXPECT_EQ(running_head_precision(HeadPrecision::fp32), HeadPrecision::fp32);
+  EXPECT_EQ(running_head_precision(HeadPrecision::bf16), HeadPrecision::fp32);  // no set has one
+  EXPECT_EQ(running_head_precision(HeadPrecision::int8),
+            int8_fast ? HeadPrecision::int8 : HeadPrecision::fp32)
+      << to_string(active_isa());
+  for (HeadPrecision p : {HeadPrecision::fp32, HeadPrecision::bf16, HeadPrecision::int8})
+    EXPECT_EQ(running_head_precision(p, true), p);
+
+  const ViewLayout layout = ViewLayout::uniform(2, 6, 6);
+  const Index D = 40;
+  const auto heads = Heads<float>::random(D, 2, D, {24}, {8}, Activation::gelu, 4);
+  PrunerOptions o;
+  Pruner<float> fp32(heads, layout, o);
+  EXPECT_EQ(fp32.head_precision(), HeadPrecision::fp32);
+  std::mt19937_64 rng(8);
+  const std::vector<float> v = random_floats(rng, std::size_t(layout.num_tokens() * D), -1, 1);
+  const TokenMap<float> t(v.data(), layout.num_tokens(), D, D);
+  const Selection ref = fp32.select(t);
+  for (HeadPrecision p : {HeadPrecision::bf16, HeadPrecision::int8}) {
+    o.head_precision = p;
+    o.force_head_precision = false;
+    Pruner<float> asked(heads, layout, o);
+    EXPECT_EQ(asked.options().head_precision, p);
+    EXPECT_EQ(asked.head_precision(), running_head_precision(p)) << to_string(p);
+    o.force_head_precision = true;
+    Pruner<float> forced(heads, layout, o);
+    EXPECT_EQ(forced.head_precision(), p);
+    const Selection a = asked.select(t);
+    const Selection f = forced.select(t);
+    // The scores of the fallback are fp32's bits; those of the forced precision are not.
+    const bool fell_back = asked.head_precision() == HeadPrecision::fp32;
+    EXPECT_EQ(a.intra == ref.intra && a.inter == ref.inter, fell_back) << to_string(p);
+    if (fell_back) {
+      EXPECT_EQ(a.kept, ref.kept) << to_string(p);
+    } else {
+      EXPECT_EQ(a.intra, f.intra) << to_string(p);
+    }
+    EXPECT_NE(f.intra, ref.intra) << to_string(p);
+  }
 }
 
 }  // namespace

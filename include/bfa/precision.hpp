@@ -7,12 +7,22 @@
 /// configuration) and the activations per row (at each call) and accumulates exactly in
 /// int32 (detail/quant.hpp has the formulas). Both apply to the GEMM layers; the one-output
 /// last layer of the intra head (a dot product fused with the activation), the
-/// activations, the sigmoid and the selection stay in the heads' Scalar. Answers are the
-/// same on every kernel set; what each costs in kept tokens is in docs/performance.md.
+/// activations, the sigmoid and the selection stay in the heads' Scalar. What each costs in
+/// kept tokens is in docs/performance.md.
 ///
-/// On a CPU with AVX2 (this one) int8 runs `vpmaddubsw`/`vpmaddwd` kernels; bf16 has no
-/// instruction to gain from without AVX-512 BF16 and runs the fp32 GEMM on the rounded
-/// operands (the accuracy of bf16 at the speed of fp32, plus the rounding pass).
+/// **Fallback (the option asks for speed).** A reduced precision runs only where this
+/// CPU's kernel set runs it faster than fp32; elsewhere the heads run in fp32, unless
+/// `PrunerOptions::force_head_precision` asks for the reduced arithmetic anyway (to
+/// measure its answers). `running_head_precision` says which runs; Pruner::head_precision()
+/// says what a Pruner runs. Today:
+/// - int8 runs on the AVX2 and AVX-512 sets (`vpmaddubsw` kernels, 1.6-1.9x fp32 here)
+///   and falls back on the baseline set (plain integer code, 0.08x fp32 measured);
+/// - bf16 falls back everywhere: no kernel uses bf16 instructions (AVX-512 BF16's
+///   `vdpbf16ps`, not written: no CPU here has it), and the emulation (operands rounded to
+///   bf16, then the fp32 GEMM) is slower than fp32 (0.93x). Forced, it runs the emulation.
+/// So the answers of bf16 and int8 depend on the CPU: bf16's are fp32's wherever it falls
+/// back, int8's are fp32's on the baseline set. Where they run, they are the same on every
+/// set. docs/performance.md has the measurements.
 
 #include <string_view>
 
@@ -47,5 +57,10 @@ inline HeadPrecision parse_head_precision(std::string_view name) {
   detail::fail<InvalidArgument>(
       detail::concat("head precision '", name, "' is unknown (fp32, bf16, int8 are)"));
 }
+
+/// The arithmetic the heads run for `requested` on this CPU, with the kernel set active
+/// now (detail/dispatch.hpp, `BFA_ISA`): `requested` when it is fp32, when `force` is
+/// true, or when the set runs it faster than fp32; fp32 otherwise (see above).
+HeadPrecision running_head_precision(HeadPrecision requested, bool force = false);
 
 }  // namespace bfa

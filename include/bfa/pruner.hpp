@@ -135,10 +135,17 @@ struct PrunerOptions {
   SelectionOptions selection;  ///< α, β, SAW, strict
   Index max_batch = 1;         ///< largest batch `prune_batch` will be given, in [1, kMaxBatch]
   Index threads = 1;  ///< team size for `prune_batch` (1: the caller only), [1, kMaxThreads]
-  /// The heads' GEMM arithmetic (precision.hpp): fp32 (default), or opt-in bf16 / int8,
-  /// which need Pruner<float>. Reduced precision may change a few kept tokens
-  /// (docs/performance.md, "Reduced-precision heads").
+  /// The heads' GEMM arithmetic asked for (precision.hpp): fp32 (default), or opt-in
+  /// bf16 / int8, which need Pruner<float>. Reduced precision may change a few kept tokens
+  /// (docs/performance.md, "Reduced-precision heads"). It is asked for speed: on a CPU
+  /// that runs it slower than fp32 (bf16 on every CPU today, int8 on the baseline kernel
+  /// set) the heads run in fp32 instead, so its answers depend on the CPU;
+  /// Pruner::head_precision() says what runs.
   HeadPrecision head_precision = HeadPrecision::fp32;
+  /// Run head_precision's arithmetic even where it is slower than fp32 (bf16 emulated by
+  /// rounding the operands, int8 in plain integer code): the same answers on every CPU,
+  /// for measuring what the precision costs. Off by default.
+  bool force_head_precision = false;
 };
 
 /// BFA++ token pruning with the two trained heads.
@@ -212,6 +219,10 @@ class Pruner {
   const ViewLayout& layout() const noexcept { return layout_; }
   const Heads<Scalar>& heads() const noexcept { return heads_; }
   const PrunerOptions& options() const noexcept { return options_; }
+  /// The arithmetic the heads run: options().head_precision, or fp32 where this CPU runs
+  /// that slower and force_head_precision is off (running_head_precision, chosen at
+  /// configuration with the kernel set active then).
+  HeadPrecision head_precision() const noexcept { return contexts_.front().scores.precision(); }
   const HierarchicalSelector& hierarchy() const noexcept {
     return contexts_.front().selector.hierarchy();
   }
@@ -304,7 +315,10 @@ class Pruner {
   };
 
   Context make_context(const Selector<Scalar>& selector) const {
-    return Context{heads_.make_workspace(layout_, options_.head_precision), selector};
+    return Context{heads_.make_workspace(layout_, running_head_precision(
+                                                      options_.head_precision,
+                                                      options_.force_head_precision)),
+                   selector};
   }
 
   template <class T>

@@ -351,9 +351,11 @@ void add_select(CLI::App& root) {
 // --- prune --precision bf16|int8 (the reduced-precision heads) ---
 // The default prune computes in double; a reduced head precision needs the float Pruner
 // (bfa/precision.hpp), so this path loads the heads and tokens as float and otherwise
-// prints what the double path prints, plus "head_precision".
+// prints what the double path prints, plus "head_precision" (asked for) and
+// "head_precision_run" (what ran: fp32 where this CPU runs the asked one slower, unless
+// --force-precision; bfa/precision.hpp).
 void prune_reduced(const SelectionArgs& args, const std::string& weights, const std::string& tokens,
-                   const OutputArgs& out, HeadPrecision precision) {
+                   const OutputArgs& out, HeadPrecision precision, bool force) {
   const io::TokenFile<float> t = io::load_tokens<float>(tokens);
   check_saw_limit(t.layout, tokens, !args.no_saw);
   io::HeadsExpectation expect;
@@ -363,6 +365,7 @@ void prune_reduced(const SelectionArgs& args, const std::string& weights, const 
   PrunerOptions o;
   o.selection = to_options(args, t.layout.num_views());
   o.head_precision = precision;
+  o.force_head_precision = force;
   Pruner<float> pruner(io::load_heads<float>(weights, expect), t.layout, o);
   const bool cls = t.cls.size() > 0;
   // The pruned rows (and the kept indices) go to --output: safetensors, or CSV alone.
@@ -381,6 +384,7 @@ void prune_reduced(const SelectionArgs& args, const std::string& weights, const 
     nlohmann::json j = strategy_json(t.layout, args.strategy, r);
     j["intra"] = per_view(t.layout, intra);
     j["head_precision"] = to_string(precision);
+    j["head_precision_run"] = to_string(pruner.head_precision());
     RowMatrixXf rows = r.pooled;
     if (r.kind == OutputKind::indices) {
       rows.resize(Index(r.kept.size()), t.tokens.cols());
@@ -397,6 +401,7 @@ void prune_reduced(const SelectionArgs& args, const std::string& weights, const 
   nlohmann::json j = selection_json(t.layout, s);
   j["intra"] = per_view(t.layout, s.intra);
   j["head_precision"] = to_string(precision);
+  j["head_precision_run"] = to_string(pruner.head_precision());
   write_output(rows, kept_output(s.kept, s.kept_per_view, s.refined, "bfa prune"));
   print_result(out, j, t.layout, summary_of(s));
 }
@@ -422,6 +427,11 @@ void add_prune(CLI::App& root) {
                   "docs/performance.md has what it costs)")
       ->check(CLI::IsMember({"fp32", "bf16", "int8"}))
       ->capture_default_str();
+  auto force = std::make_shared<bool>(false);
+  cmd->add_flag("--force-precision", *force,
+                "run --precision's arithmetic even where this CPU runs it slower than fp32 "
+                "(bf16 without bf16 instructions, int8 on the baseline kernel set), which "
+                "otherwise fall back to fp32; the JSON's head_precision_run says what ran");
   // --- output options (--format, --output) ---
   add_format_option(*cmd, out->format);
   cmd->add_option("--output", out->output,
@@ -430,12 +440,13 @@ void add_prune(CLI::App& root) {
                   "when it ends in .csv, the kept indices alone as CSV "
                   "(index,view,row,col,score)");
   // ---
-  cmd->callback([args, weights, tokens, out, precision] {
+  cmd->callback([args, weights, tokens, out, precision, force] {
     const std::string* output = &out->output;
     // Before any work: the output can be written and is not an input.
     if (!output->empty()) io::check_output_path(*output, {*weights, *tokens});
     if (*precision != "fp32")
-      return prune_reduced(*args, *weights, *tokens, *out, parse_head_precision(*precision));
+      return prune_reduced(*args, *weights, *tokens, *out, parse_head_precision(*precision),
+                           *force);
     const io::TokenFile<double> t = io::load_tokens<double>(*tokens);
     check_saw_limit(t.layout, *tokens, !args->no_saw);
     io::HeadsExpectation expect;

@@ -5,11 +5,12 @@
 // standard-library templates or inline functions, everything in an anonymous namespace
 // inside bfa::kernels::<set> (tests/cmake/check_kernel_objects.cmake checks the object).
 //
-// The int8 product is an exact int32 sum on every set, and the float epilogue is the
-// same three rounded operations in the same order, so every set gives the same bits. The
-// AVX-512 set runs the AVX2 code (its flags include AVX2): AVX-512 BW would double the
-// lanes but not the multiplies per cycle on the cores measured, and without VNNI there is
-// no fused u8·s8 dot product to gain from.
+// The int8 product is an exact int32 sum on every set (detail/quant.hpp proves that the
+// AVX2 kernel's int16 steps cannot saturate), and the float epilogue is the same three
+// rounded operations in the same order, so every set gives the same bits. The AVX-512 set
+// runs the AVX2 code (its flags include AVX2): AVX-512 BW would double the lanes but not
+// the multiplies per cycle on the cores measured, and without VNNI there is no fused
+// u8·s8 dot product to gain from.
 #include "bfa/detail/quant.hpp"
 
 #if defined(__AVX2__)
@@ -36,11 +37,13 @@ inline float abs_bits(float x) {
   __builtin_memcpy(&x, &u, 4);
   return x;
 }
+constexpr float kLevels = float(detail::kInt8ActLevels);
+
 inline std::uint8_t quantize_one(float x, float inv) {
   float t = x * inv;
-  t = max_rule(t, -127.0f);
-  t = min_rule(t, 127.0f);
-  return std::uint8_t(int(__builtin_rintf(t)) + 128);
+  t = max_rule(t, -kLevels);
+  t = min_rule(t, kLevels);
+  return std::uint8_t(int(__builtin_rintf(t)) + detail::kInt8ActOffset);
 }
 
 void quantize_rows(const float* x, KIndex stride, KIndex rows, KIndex cols, KIndex padded_cols,
@@ -51,36 +54,46 @@ void quantize_rows(const float* x, KIndex stride, KIndex rows, KIndex cols, KInd
     KIndex c = 0;
     float m = 0.0f;
 #if defined(__AVX2__)
+    // Four running maxima (the order of a max does not change it), then the tail.
     const __m256 sign = _mm256_castsi256_ps(_mm256_set1_epi32(0x7fffffff));
-    __m256 mv = _mm256_setzero_ps();
-    for (; c + 8 <= cols; c += 8) mv = _mm256_max_ps(_mm256_and_ps(_mm256_loadu_ps(row + c), sign), mv);
+    __m256 m0 = _mm256_setzero_ps(), m1 = m0, m2 = m0, m3 = m0;
+    for (; c + 32 <= cols; c += 32) {
+      m0 = _mm256_max_ps(_mm256_and_ps(_mm256_loadu_ps(row + c), sign), m0);
+      m1 = _mm256_max_ps(_mm256_and_ps(_mm256_loadu_ps(row + c + 8), sign), m1);
+      m2 = _mm256_max_ps(_mm256_and_ps(_mm256_loadu_ps(row + c + 16), sign), m2);
+      m3 = _mm256_max_ps(_mm256_and_ps(_mm256_loadu_ps(row + c + 24), sign), m3);
+    }
+    for (; c + 8 <= cols; c += 8) m0 = _mm256_max_ps(_mm256_and_ps(_mm256_loadu_ps(row + c), sign), m0);
+    const __m256 mv = _mm256_max_ps(_mm256_max_ps(m0, m1), _mm256_max_ps(m2, m3));
     float lanes[8];
     _mm256_storeu_ps(lanes, mv);
     for (int i = 0; i < 8; ++i) m = max_rule(lanes[i], m);
 #endif
     for (; c < cols; ++c) m = max_rule(abs_bits(row[c]), m);
-    const float inv = m > 0.0f ? 127.0f / m : 0.0f;
-    scale[r] = m > 0.0f ? m / 127.0f : 0.0f;
+    const float inv = m > 0.0f ? kLevels / m : 0.0f;
+    scale[r] = m > 0.0f ? m / kLevels : 0.0f;
     c = 0;
 #if defined(__AVX2__)
-    const __m256 vinv = _mm256_set1_ps(inv), lo = _mm256_set1_ps(-127.0f),
-                 hi = _mm256_set1_ps(127.0f);
-    const __m256i off = _mm256_set1_epi32(128);
+    // clamp, round to int32, pack with signed saturation (a no-op: |q| ≤ 63) to bytes,
+    // then add the offset bytewise.
+    const __m256 vinv = _mm256_set1_ps(inv), lo = _mm256_set1_ps(-kLevels),
+                 hi = _mm256_set1_ps(kLevels);
+    const __m256i off = _mm256_set1_epi8(char(detail::kInt8ActOffset));
     const __m256i order = _mm256_setr_epi32(0, 4, 1, 5, 2, 6, 3, 7);
     auto q8 = [&](const float* p) {
       __m256 t = _mm256_mul_ps(_mm256_loadu_ps(p), vinv);
       t = _mm256_min_ps(_mm256_max_ps(t, lo), hi);
-      return _mm256_add_epi32(_mm256_cvtps_epi32(t), off);
+      return _mm256_cvtps_epi32(t);
     };
     for (; c + 32 <= cols; c += 32) {
-      const __m256i ab = _mm256_packus_epi32(q8(row + c), q8(row + c + 8));
-      const __m256i cd = _mm256_packus_epi32(q8(row + c + 16), q8(row + c + 24));
-      const __m256i bytes = _mm256_permutevar8x32_epi32(_mm256_packus_epi16(ab, cd), order);
-      _mm256_storeu_si256(reinterpret_cast<__m256i*>(out + c), bytes);
+      const __m256i ab = _mm256_packs_epi32(q8(row + c), q8(row + c + 8));
+      const __m256i cd = _mm256_packs_epi32(q8(row + c + 16), q8(row + c + 24));
+      const __m256i bytes = _mm256_permutevar8x32_epi32(_mm256_packs_epi16(ab, cd), order);
+      _mm256_storeu_si256(reinterpret_cast<__m256i*>(out + c), _mm256_add_epi8(bytes, off));
     }
 #endif
     for (; c < cols; ++c) out[c] = quantize_one(row[c], inv);
-    for (; c < padded_cols; ++c) out[c] = 128;
+    for (; c < padded_cols; ++c) out[c] = std::uint8_t(detail::kInt8ActOffset);
   }
 }
 
@@ -94,25 +107,30 @@ inline void store_row(const std::int32_t* acc, const PackedInt8& w, KIndex n0, f
 }
 
 #if defined(__AVX2__)
-// MR rows x 16 output channels (two packets of 8) over the whole depth.
+// MR rows x 16 output channels (two packets of 8) over the whole depth, 8 deep per step:
+// the products of depths k..k+3 and k+4..k+7 (two `vpmaddubsw`) are added in int16 and
+// widened once (one `vpmaddwd`); detail/quant.hpp has why no lane can saturate.
 template <int MR>
 void micro(const std::uint8_t* a, KIndex lda, const std::int8_t* panel, KIndex k4s,
            const float* a_scale, const PackedInt8& w, KIndex n0, float* y, KIndex y_stride) {
   __m256i acc[MR][2];
   for (int i = 0; i < MR; ++i) acc[i][0] = acc[i][1] = _mm256_setzero_si256();
   const __m256i ones = _mm256_set1_epi16(1);
-  const std::int8_t* p0 = panel;
-  const std::int8_t* p1 = panel + k4s * 32;
-  for (KIndex k = 0; k < k4s; ++k) {
-    const __m256i w0 = _mm256_load_si256(reinterpret_cast<const __m256i*>(p0 + k * 32));
-    const __m256i w1 = _mm256_load_si256(reinterpret_cast<const __m256i*>(p1 + k * 32));
-#pragma GCC unroll 8
+  const __m256i* p0 = reinterpret_cast<const __m256i*>(panel);
+  const __m256i* p1 = reinterpret_cast<const __m256i*>(panel + k4s * 32);
+  for (KIndex k = 0; k < k4s; k += 2) {  // k4s is even: the depth is padded to 8
+    const __m256i w0 = _mm256_load_si256(p0 + k), v0 = _mm256_load_si256(p0 + k + 1);
+    const __m256i w1 = _mm256_load_si256(p1 + k), v1 = _mm256_load_si256(p1 + k + 1);
+#pragma GCC unroll 4
     for (int i = 0; i < MR; ++i) {
-      int v;
-      __builtin_memcpy(&v, a + i * lda + k * 4, 4);
-      const __m256i b = _mm256_set1_epi32(v);
-      acc[i][0] = _mm256_add_epi32(acc[i][0], _mm256_madd_epi16(_mm256_maddubs_epi16(b, w0), ones));
-      acc[i][1] = _mm256_add_epi32(acc[i][1], _mm256_madd_epi16(_mm256_maddubs_epi16(b, w1), ones));
+      int lo, hi;
+      __builtin_memcpy(&lo, a + i * lda + k * 4, 4);
+      __builtin_memcpy(&hi, a + i * lda + k * 4 + 4, 4);
+      const __m256i b = _mm256_set1_epi32(lo), c = _mm256_set1_epi32(hi);
+      const __m256i s0 = _mm256_add_epi16(_mm256_maddubs_epi16(b, w0), _mm256_maddubs_epi16(c, v0));
+      const __m256i s1 = _mm256_add_epi16(_mm256_maddubs_epi16(b, w1), _mm256_maddubs_epi16(c, v1));
+      acc[i][0] = _mm256_add_epi32(acc[i][0], _mm256_madd_epi16(s0, ones));
+      acc[i][1] = _mm256_add_epi32(acc[i][1], _mm256_madd_epi16(s1, ones));
     }
   }
   const bool full = n0 + 16 <= w.out;
@@ -137,9 +155,11 @@ void micro(const std::uint8_t* a, KIndex lda, const std::int8_t* panel, KIndex k
   }
 }
 
-constexpr int kMr = 6;        // rows per register block: 12 accumulators, 2 weight packets
-constexpr KIndex kMb = 64;    // rows per cache block: 64 rows of 1152 bytes, and all the
-                              // weights (295 KB at 1152 x 256), stay in L2
+// Rows per register block: 6 accumulators, 4 weight packets, 2 broadcasts, 2 sums and the
+// ones fit the 16 registers (6 rows of 2 packets spilled accumulators to the stack).
+constexpr int kMr = 3;
+constexpr KIndex kMb = 64;  // rows per cache block: 64 rows of 1152 bytes, and all the
+                            // weights (295 KB at 1152 x 256), stay in L2
 
 template <int MR>
 void micro_rows(const std::uint8_t* a, KIndex lda, int rows, const std::int8_t* panel, KIndex k4s,

@@ -715,7 +715,7 @@ class PyPruner {
  public:
   PyPruner(const PyHeads& heads, const ViewLayout& layout, const SelectionOptions& options,
            Index max_batch, Index threads, const std::string& precision,
-           const std::string& head_precision) {
+           const std::string& head_precision, bool force_head_precision) {
     PrunerOptions o;
     o.selection = options;
     o.max_batch = max_batch;
@@ -724,6 +724,7 @@ class PyPruner {
       value_error("head_precision must be 'fp32', 'bf16' or 'int8', got '" + head_precision +
                   "'");
     o.head_precision = parse_head_precision(head_precision);
+    o.force_head_precision = force_head_precision;
     if (o.head_precision != HeadPrecision::fp32 && precision == "float64")
       value_error("head_precision='" + head_precision +
                   "' needs precision='float32' (the float pruner), got precision='float64'");
@@ -764,6 +765,9 @@ class PyPruner {
   const std::string& precision() const { return precision_; }
   std::string head_precision() const {
     return visit([](const auto& p) { return std::string(to_string(p.options().head_precision)); });
+  }
+  std::string head_precision_run() const {
+    return visit([](const auto& p) { return std::string(to_string(p.head_precision())); });
   }
 
   PySelection select(const py::handle& tokens, const py::handle& cls) {
@@ -1449,13 +1453,16 @@ any row stride with a contiguous last axis) and writes K rows into `out` (a new 
 the tokens when None: a torch tensor for torch tokens, else numpy). The GIL is released while
 C++ computes. precision: 'float32' (Pruner<float>, default) or 'float64' (Pruner<double>).
 head_precision: the heads' GEMM arithmetic, 'fp32' (default), or opt-in 'bf16' / 'int8'
-(float32 pruners only; a few kept tokens may differ from fp32, docs/python.md).
+(float32 pruners only; a few kept tokens may differ from fp32, docs/python.md). It is asked
+for speed: where this CPU runs it slower than fp32 (bf16 without bf16 instructions, int8 on
+the baseline kernel set) the heads run in fp32, unless force_head_precision=True;
+head_precision_run says what runs.
 )doc")
       .def(py::init<const PyHeads&, const ViewLayout&, const SelectionOptions&, Index, Index,
-                    const std::string&, const std::string&>(),
+                    const std::string&, const std::string&, bool>(),
            py::arg("heads"), py::arg("layout"), py::arg("options") = SelectionOptions(),
            py::arg("max_batch") = 1, py::arg("threads") = 1, py::arg("precision") = "float32",
-           py::arg("head_precision") = "fp32")
+           py::arg("head_precision") = "fp32", py::arg("force_head_precision") = false)
       .def(
           "prune",
           [](PyPruner& p, const py::handle& tokens, const py::handle& cls, const py::handle& out,
@@ -1491,7 +1498,10 @@ side    arrays of N rows gathered with the tokens (e.g. position embeddings): ea
       .def_property_readonly("threads", &PyPruner::threads)
       .def_property_readonly("precision", &PyPruner::precision)
       .def_property_readonly("head_precision", &PyPruner::head_precision,
-                             "'fp32', 'bf16' or 'int8': the heads' GEMM arithmetic")
+                             "'fp32', 'bf16' or 'int8': the heads' GEMM arithmetic asked for")
+      .def_property_readonly("head_precision_run", &PyPruner::head_precision_run,
+                             "the arithmetic the heads run: head_precision, or 'fp32' where "
+                             "this CPU runs it slower and force_head_precision is off")
       .def_property_readonly("layout", &PyPruner::layout);
 
   m.def(

@@ -270,13 +270,25 @@ def test_head_precision_is_a_keyword_of_its_own(setup):
     ref = bfa.Pruner(heads, layout)
     assert ref.head_precision == "fp32"
     _, want = ref.prune(tokens)
+    assert ref.head_precision_run == "fp32"
     for hp in ["bf16", "int8"]:
+        # Asked for speed: bf16 runs as fp32 on every CPU today (no bf16-instruction
+        # kernel); forced, the reduced arithmetic runs wherever it is.
         p = bfa.Pruner(heads, layout, head_precision=hp)
         assert p.head_precision == hp and p.precision == "float32"
+        assert p.head_precision_run in ("fp32", hp)
+        if hp == "bf16":
+            assert p.head_precision_run == "fp32"
+        forced = bfa.Pruner(heads, layout, head_precision=hp, force_head_precision=True)
+        assert forced.head_precision == hp and forced.head_precision_run == hp
+        for q in (p, forced):
+            _, sel = q.prune(tokens)
+            assert len(sel.kept) == len(want.kept)
+            assert len(set(sel.kept) & set(want.kept)) >= len(want.kept) - 3
+            assert np.max(np.abs(np.asarray(sel.intra) - np.asarray(want.intra))) < 0.05
         _, sel = p.prune(tokens)
-        assert len(sel.kept) == len(want.kept)
-        assert len(set(sel.kept) & set(want.kept)) >= len(want.kept) - 3
-        assert np.max(np.abs(np.asarray(sel.intra) - np.asarray(want.intra))) < 0.05
+        if p.head_precision_run == "fp32":
+            np.testing.assert_array_equal(sel.intra, want.intra)
     _raises(ValueError, lambda: bfa.Pruner(heads, layout, head_precision="fp16"),
             "head_precision", "fp16")
     _raises(ValueError, lambda: bfa.Pruner(heads, layout, precision="float64",
