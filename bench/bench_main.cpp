@@ -45,8 +45,9 @@ int main(int argc, char** argv) {
   benchmark::AddCustomContext("bfa_isa", bfa::to_string(bfa::active_isa()));
   benchmark::AddCustomContext(
       "bfa_head_precision_run",
-      std::string("bf16 -> ") + bfa::to_string(bfa::running_head_precision(bfa::HeadPrecision::bf16)) +
-          ", int8 -> " + bfa::to_string(bfa::running_head_precision(bfa::HeadPrecision::int8)) +
+      std::string("bf16 -> ") +
+          bfa::to_string(bfa::running_head_precision(bfa::HeadPrecision::bf16)) + ", int8 -> " +
+          bfa::to_string(bfa::running_head_precision(bfa::HeadPrecision::int8)) +
           " (unless forced)");
   benchmark::AddCustomContext("blas_core", blas_core());
   benchmark::AddCustomContext("OPENBLAS_CORETYPE", env_or("OPENBLAS_CORETYPE", "(unset)"));

@@ -102,7 +102,7 @@ TEST(Precision, Bf16RoundingHandWorked) {
     return y;
   };
   EXPECT_EQ(round(1.0f), 1.0f);
-  EXPECT_EQ(round(bits(0x3f808000u)), 1.0f);            // 1 + 2^-8: a tie, to even (down)
+  EXPECT_EQ(round(bits(0x3f808000u)), 1.0f);               // 1 + 2^-8: a tie, to even (down)
   EXPECT_EQ(round(bits(0x3f818000u)), bits(0x3f820000u));  // a tie with an odd last bit: up
   EXPECT_EQ(round(bits(0x3f808001u)), bits(0x3f810000u));  // just above the tie: up
   EXPECT_EQ(round(-3.0f), -3.0f);
@@ -189,12 +189,16 @@ TEST(Precision, Int8SixteenBitSumsReachTheirBoundWithoutSaturating) {
     std::vector<float> w(std::size_t(out * in));
     for (KIndex n = 0; n < out; ++n)
       for (KIndex c = 0; c < in; ++c)
-        w[std::size_t(n * in + c)] = n % 3 == 0 ? 1.0f : n % 3 == 1 ? -1.0f : (c % 2 ? 1.0f : -1.0f);
+        w[std::size_t(n * in + c)] = n % 3 == 0   ? 1.0f
+                                     : n % 3 == 1 ? -1.0f
+                                                  : (c % 2 ? 1.0f : -1.0f);
     std::vector<float> x(std::size_t(rows * in));
     for (KIndex r = 0; r < rows; ++r)
       for (KIndex c = 0; c < in; ++c)
-        x[std::size_t(r * in + c)] = r == 0 ? 1.0f : r == 1 ? -1.0f : r == 2 ? (c % 2 ? 1.0f : -1.0f)
-                                                                        : (c % 4 < 2 ? 1.0f : -1.0f);
+        x[std::size_t(r * in + c)] = r == 0   ? 1.0f
+                                     : r == 1 ? -1.0f
+                                     : r == 2 ? (c % 2 ? 1.0f : -1.0f)
+                                              : (c % 4 < 2 ? 1.0f : -1.0f);
     Int8Layer layer(w, out, in);
     const KIndex pin = layer.packed.padded_in;
     std::vector<std::uint8_t> a(std::size_t(rows * pin));
@@ -224,8 +228,7 @@ TEST(Precision, Int8RefusesLayersTooDeepForInt32Sums) {
     EXPECT_NE(std::string(e.what()).find(std::to_string(detail::kInt8MaxDepth + 1)),
               std::string::npos)
         << e.what();
-    EXPECT_NE(std::string(e.what()).find(std::to_string(detail::kInt8MaxDepth)),
-              std::string::npos)
+    EXPECT_NE(std::string(e.what()).find(std::to_string(detail::kInt8MaxDepth)), std::string::npos)
         << e.what();
   }
   EXPECT_NO_THROW(mlp.make_workspace(1, HeadPrecision::bf16));
@@ -374,10 +377,10 @@ TEST(Precision, KeptTokensStayWithinTheBoundAtPi0) {
   EXPECT_LE(diff_bf16, 1 * observations) << "K = " << K;
   EXPECT_LE(diff_int8, 3 * observations) << "K = " << K;
   // The selections ran in reduced precision: the scores differ from fp32's.
-  const VectorX<float> s32 = Eigen::Map<const VectorX<float>>(fp32.select(token_map(t)).intra.data(),
-                                                  layout.num_tokens());
-  const VectorX<float> s8 = Eigen::Map<const VectorX<float>>(int8.select(token_map(t)).intra.data(),
-                                                 layout.num_tokens());
+  const VectorX<float> s32 =
+      Eigen::Map<const VectorX<float>>(fp32.select(token_map(t)).intra.data(), layout.num_tokens());
+  const VectorX<float> s8 =
+      Eigen::Map<const VectorX<float>>(int8.select(token_map(t)).intra.data(), layout.num_tokens());
   EXPECT_GT((s32 - s8).cwiseAbs().maxCoeff(), 0.0f);
 }
 

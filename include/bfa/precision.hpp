@@ -15,8 +15,8 @@
 /// `PrunerOptions::force_head_precision` asks for the reduced arithmetic anyway (to
 /// measure its answers). `running_head_precision` says which runs; Pruner::head_precision()
 /// says what a Pruner runs. Today:
-/// - int8 runs on the AVX2 and AVX-512 sets (`vpmaddubsw` kernels, 1.6-1.9x fp32 here)
-///   and falls back on the baseline set (plain integer code, 0.08x fp32 measured);
+/// - int8 runs on the AVX2 and AVX-512 sets (`vpmaddubsw` kernels, 1.8-2.0x fp32 here)
+///   and falls back on the baseline set (plain integer code, 0.07x fp32 measured);
 /// - bf16 falls back everywhere: no kernel uses bf16 instructions (AVX-512 BF16's
 ///   `vdpbf16ps`, not written: no CPU here has it), and the emulation (operands rounded to
 ///   bf16, then the fp32 GEMM) is slower than fp32 (0.93x). Forced, it runs the emulation.

@@ -315,10 +315,10 @@ class Pruner {
   };
 
   Context make_context(const Selector<Scalar>& selector) const {
-    return Context{heads_.make_workspace(layout_, running_head_precision(
-                                                      options_.head_precision,
-                                                      options_.force_head_precision)),
-                   selector};
+    return Context{
+        heads_.make_workspace(layout_, running_head_precision(options_.head_precision,
+                                                              options_.force_head_precision)),
+        selector};
   }
 
   template <class T>

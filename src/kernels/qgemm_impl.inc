@@ -63,7 +63,8 @@ void quantize_rows(const float* x, KIndex stride, KIndex rows, KIndex cols, KInd
       m2 = _mm256_max_ps(_mm256_and_ps(_mm256_loadu_ps(row + c + 16), sign), m2);
       m3 = _mm256_max_ps(_mm256_and_ps(_mm256_loadu_ps(row + c + 24), sign), m3);
     }
-    for (; c + 8 <= cols; c += 8) m0 = _mm256_max_ps(_mm256_and_ps(_mm256_loadu_ps(row + c), sign), m0);
+    for (; c + 8 <= cols; c += 8)
+      m0 = _mm256_max_ps(_mm256_and_ps(_mm256_loadu_ps(row + c), sign), m0);
     const __m256 mv = _mm256_max_ps(_mm256_max_ps(m0, m1), _mm256_max_ps(m2, m3));
     float lanes[8];
     _mm256_storeu_ps(lanes, mv);
@@ -235,7 +236,6 @@ void round_bf16(const float* src, KIndex src_stride, KIndex rows, KIndex cols, f
 }  // namespace
 
 extern const detail::QuantKernels quant_table;
-const detail::QuantKernels quant_table = {BFA_KERNEL_ENUM, &quantize_rows, &gemm_int8,
-                                          &round_bf16};
+const detail::QuantKernels quant_table = {BFA_KERNEL_ENUM, &quantize_rows, &gemm_int8, &round_bf16};
 
 }  // namespace bfa::kernels::BFA_KERNEL_ISA

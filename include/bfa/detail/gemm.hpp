@@ -176,8 +176,8 @@ class LayerGemm {
       quant_kernels().round_bf16(w, in_, out_, in_, rounded_w_.data(), in_);
       return;
     }
-    BFA_CHECK(in_ <= kInt8MaxDepth, "head precision int8 needs layers of at most ",
-              kInt8MaxDepth, " inputs (its sums are int32), but this layer has ", in_);
+    BFA_CHECK(in_ <= kInt8MaxDepth, "head precision int8 needs layers of at most ", kInt8MaxDepth,
+              " inputs (its sums are int32), but this layer has ", in_);
     packed_in_ = (in_ + kInt8DepthStep - 1) / kInt8DepthStep * kInt8DepthStep;
     packed_out_ = (out_ + 15) / 16 * 16;
     packed_w_.resize(std::size_t(packed_int8_bytes(out_, in_)));

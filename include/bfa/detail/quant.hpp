@@ -20,7 +20,8 @@
 ///   32512 < 32767: neither instruction saturates or wraps (static_assert below;
 ///   tests/precision_test.cpp drives every lane to this bound). Two products per int16
 ///   instead of four would allow 8-bit activations (the previous kernel), but cost one
-///   `vpmaddwd` per `vpmaddubsw` instead of one per two: 1.9x fp32 instead of 2.4x.
+///   `vpmaddwd` per `vpmaddubsw` instead of one per two: the GEMM at 1.9x OpenBLAS's
+///   fp32 instead of 2.4x (docs/performance.md also has the accuracy of each).
 /// bf16: round-to-nearest-even to bfloat16, kept in float (the GEMM itself is fp32 on the
 ///   rounded operands: a bf16 product is exact in float, so this is the arithmetic of a
 ///   bf16 dot product that accumulates in fp32, up to the order of the sum).
