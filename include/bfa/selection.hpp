@@ -356,6 +356,7 @@ class Selector {
       if (options.saw.enabled) {
         const std::size_t n = std::size_t(layout.num_tokens()), v = std::size_t(layout.num_views());
         rf_.resize(n);
+        pairs_.resize(n);
         exact_.resize(n);
         targets_.resize(n);
         extremes_.resize(n + 1);  // one past: the branch-free scan writes before it counts
@@ -496,7 +497,7 @@ class Selector {
         }
         bound_[std::size_t(v)] = saw_.float_error_bound(v, m);
       }
-      saw_.weigh_float(out.intra.data(), rf_.data());  // the scores, non-finite ones 0
+      saw_.weigh_float(out.intra.data(), rf_.data(), pairs_.data());  // non-finite ones 0
       // Ŝ from the float R and the float extremes, with a bound on its distance to the
       // exact Ŝ; the exact extremes are summed only for a view whose tokens must be made
       // exact (ensure_extremes), or at once where the float range is too narrow to bound.
@@ -666,6 +667,7 @@ class Selector {
   Index recomputed_ = 0;
   // The float pass (Selector<float> with SAW on), all sized at construction.
   std::vector<float> rf_;                     // R in float
+  std::vector<float> pairs_;                  // weigh_float's scratch
   std::vector<unsigned char> exact_;          // 1 where refined_ holds the double value
   std::vector<Index> targets_;                // tokens to sum in double
   std::vector<Index> extremes_;               // candidates for the min and max of R

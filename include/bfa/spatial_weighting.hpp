@@ -190,12 +190,22 @@ class SpatialWeighting {
     }
   }
 
-  /// R of every view in float (twice the lanes per instruction): float products, each
-  /// source row summed on its own, then the rows; no normalisation. Within
-  /// `float_error_bound` of the double R; `Selector<float>` ranks on these and recomputes
-  /// in double, with `exact_weights`, every token whose rank the bound leaves open.
-  /// Requires options().enabled.
-  void weigh_float(const float* s, float* r) const noexcept { weigh_all<float>(s, r); }
+  /// R of every view in float (twice the lanes per instruction); no normalisation. For
+  /// target row rt the scores of source rows rt − d and rt + d (the same kernel values
+  /// for every target of the row) are added first; each such pair of rows is summed over
+  /// its W columns on its own, then the pairs, d ascending. Within `float_error_bound` of
+  /// the double R; `Selector<float>` ranks on these and recomputes in double, with
+  /// `exact_weights`, every token whose rank the bound leaves open.
+  /// Requires options().enabled. `scratch` holds N floats (N = layout().num_tokens());
+  /// allocation-free.
+  void weigh_float(const float* s, float* r, float* scratch) const noexcept {
+    weigh_all<float>(s, r, scratch);
+  }
+  /// `weigh_float` with its own scratch (allocates).
+  void weigh_float(const float* s, float* r) const {
+    std::vector<float> scratch(std::size_t(layout_.num_tokens()));
+    weigh_all<float>(s, r, scratch.data());
+  }
 
   /// The double R (the bits of `apply` before normalisation) of `count` tokens, given by
   /// global index in any order, from all N double scores: out[j] is R of token g[j].
@@ -228,15 +238,19 @@ class SpatialWeighting {
   }
 
   /// A bound on |R_float[n] − R_double[n]| for every target of view v, given the largest
-  /// |score| of the view. The float pass sums each source row (W terms) and then the H
-  /// row sums; every step rounds at most twice (unfused multiply and add) by at most
-  /// u = 2⁻²⁴ of a partial sum, and every partial sum is at most
-  /// Σ_i k_ni·|s_i| ≤ max|s|·max_n Σ_i k_ni. The float kernel values, the double sum's
-  /// own N_v steps and flushed or subnormal floats (at most 2⁻¹²⁶ per step) add the rest.
-  /// Requires options().enabled.
+  /// |score| of the view. With T = Σ_i k_ni·|s_i| ≤ max|s|·max_n Σ_i k_ni and u = 2⁻²⁴,
+  /// the float pass of one target (weigh_float) rounds:
+  ///  - each float kernel value, each pair sum s_a + s_b and (unfused) each product, by
+  ///    at most u of the term: at most 3u·T over all terms together;
+  ///  - each of the W steps of a pair of rows' sum by at most u of that sum's partial
+  ///    sums, which are at most the pair's share of T: at most W·u·T over all pairs;
+  ///  - each of the at most H additions of a pair's sum to the total by at most u·T;
+  /// so at most (W + H + 3)·u·T to first order (1.01 covers the rest; 5 spare steps).
+  /// The double sum's own N_v steps and flushed or subnormal floats (at most 2⁻¹²⁶ per
+  /// step, fewer than 4·N_v steps) add the rest. Requires options().enabled.
   double float_error_bound(Index v, double max_abs_score) const noexcept {
     const GridKernels& k = grids_[view_grid_[std::size_t(v)]];
-    const double n = double(k.grid.size()), steps = 2.0 * double(k.grid.rows + k.grid.cols) + 8.0;
+    const double n = double(k.grid.size()), steps = double(k.grid.rows + k.grid.cols) + 8.0;
     const double u = std::ldexp(1.0, -24), ud = std::ldexp(1.0, -53);
     return (steps * u * 1.01 + (2.0 * n + 8.0) * ud) * max_abs_score * k.max_kernel_sum +
            (2.0 * n + 8.0) * std::ldexp(1.0, -125);
@@ -282,14 +296,16 @@ class SpatialWeighting {
     return 1.0 / (std::sqrt(y * y + x * x) + eps);
   }
 
+  // one_row: tiles of one row (the float pass pairs mirrored source rows, which needs
+  // every lane of a tile on the same row); otherwise the shape that wastes fewest lanes.
   template <class T>
-  static Table<T> make_table(Grid g, double eps, int lanes) {
+  static Table<T> make_table(Grid g, double eps, int lanes, bool one_row) {
     Table<T> t;
     t.grid = g;
     t.lanes = lanes;
     t.tile_cols = lanes;
     Index best = -1;
-    for (int tr = lanes; tr >= 1; tr /= 2) {  // prefer wide tiles on equal waste
+    for (int tr = one_row ? 1 : lanes; tr >= 1; tr /= 2) {  // prefer wide tiles on equal waste
       const int tc = lanes / tr;
       const Index down = (g.rows + tr - 1) / tr, across = (g.cols + tc - 1) / tc;
       const Index used = down * across * lanes;
@@ -316,8 +332,8 @@ class SpatialWeighting {
   static GridKernels make_grid_kernels(Grid g, double eps, const detail::Kernels& kern) {
     GridKernels k;
     k.grid = g;
-    k.d = make_table<double>(g, eps, kern.lanes_double);
-    k.f = make_table<float>(g, eps, kern.lanes_float);
+    k.d = make_table<double>(g, eps, kern.lanes_double, false);
+    k.f = make_table<float>(g, eps, kern.lanes_float, true);
     const Index span = 2 * g.cols - 1;
     k.mirror.resize(std::size_t(g.rows * span));
     for (Index dr = 0; dr < g.rows; ++dr)
@@ -335,7 +351,7 @@ class SpatialWeighting {
 
   // Every view, in T: groups of up to kMaxViews views of one grid per pass.
   template <class T>
-  void weigh_all(const T* s, T* r) const noexcept {
+  void weigh_all(const T* s, T* r, [[maybe_unused]] float* scratch = nullptr) const noexcept {
     for (const GridKernels& k : grids_) {
       const std::size_t nv = k.views.size();
       for (std::size_t first = 0; first < nv; first += kMaxViews) {
@@ -350,7 +366,7 @@ class SpatialWeighting {
         if constexpr (std::is_same_v<T, double>)
           kernels_->saw_double(view(k.d), int(count), src, dst);
         else
-          kernels_->saw_float(view(k.f), int(count), src, dst);
+          kernels_->saw_float(view(k.f), int(count), src, dst, scratch);
       }
     }
   }

@@ -94,16 +94,14 @@ inline void store_tile(const SawTable<T>& t, const typename Vec<T>::type& acc, K
     for (KIndex b = 0; b < cols; ++b) r[(rt + a) * t.cols + ct + b] = acc[a * t.tile_cols + b];
 }
 
-// Tiles [first, first + NT) (raster order of tiles) of VS views. Source i = (rs, cs), in
-// ascending raster order, meets tile j through the window at offset (rt_j − rs, ct_j − cs):
-// the same pointer step for every tile. In double each lane is one running sum over all
-// sources; in float each source row is summed into a fresh register and added to a total
-// at the row's end (the float error bound then grows with W + H).
+// The double SAW. Tiles [first, first + NT) (raster order of tiles) of VS views. Source
+// i = (rs, cs), in ascending raster order, meets tile j through the window at offset
+// (rt_j − rs, ct_j − cs): the same pointer step for every tile. Each lane is one running
+// sum over all sources, in raster order.
 template <class T, int VS, int NT>
 void weigh_run(const SawTable<T>& t, const T* const* src, T* const* dst, KIndex first) {
   using V = typename Vec<T>::type;
   constexpr int lanes = Vec<T>::lanes;
-  constexpr bool kRowSums = sizeof(T) == 4;
   const KIndex h = t.rows, w = t.cols, span = 2 * w - 1;
   const T* base[NT];
   KIndex rt[NT], ct[NT];
@@ -112,9 +110,9 @@ void weigh_run(const SawTable<T>& t, const T* const* src, T* const* dst, KIndex 
     ct[j] = (first + j) % t.tiles_across * t.tile_cols;
     base[j] = t.windows + ((rt[j] + h - 1) * span + ct[j] + w - 1) * lanes;
   }
-  V acc[NT][VS], total[NT][VS];
+  V acc[NT][VS];
   for (int j = 0; j < NT; ++j)
-    for (int v = 0; v < VS; ++v) acc[j][v] = total[j][v] = splat(T(0));
+    for (int v = 0; v < VS; ++v) acc[j][v] = splat(T(0));
   for (KIndex rs = 0; rs < h; ++rs) {
     const KIndex row = rs * span * lanes;
     for (KIndex cs = 0; cs < w; ++cs) {
@@ -131,19 +129,9 @@ void weigh_run(const SawTable<T>& t, const T* const* src, T* const* dst, KIndex 
         for (int v = 0; v < VS; ++v) acc[j][v] = madd(b[v], k, acc[j][v]);
       }
     }
-    if constexpr (kRowSums) {
-#pragma GCC unroll 8
-      for (int j = 0; j < NT; ++j)
-#pragma GCC unroll 8
-        for (int v = 0; v < VS; ++v) {
-          total[j][v] = total[j][v] + acc[j][v];
-          acc[j][v] = splat(T(0));
-        }
-    }
   }
   for (int j = 0; j < NT; ++j)
-    for (int v = 0; v < VS; ++v)
-      store_tile<T>(t, kRowSums ? total[j][v] : acc[j][v], rt[j], ct[j], dst[v]);
+    for (int v = 0; v < VS; ++v) store_tile<T>(t, acc[j][v], rt[j], ct[j], dst[v]);
 }
 
 // Tiles [first, end) in runs of NT, the rest in runs of NT/2, ...
@@ -193,8 +181,138 @@ void saw_double(const SawTable<double>& t, int views, const double* const* src,
                 double* const* dst) {
   saw<double>(t, views, src, dst);
 }
-void saw_float(const SawTable<float>& t, int views, const float* const* src, float* const* dst) {
-  saw<float>(t, views, src, dst);
+
+// ---- The float pass: paired source rows ----
+// The float table has one-row tiles (tile_rows = 1), so a source in row rt − d and one in
+// row rt + d meet every target of tile row rt through the same packet (the kernel
+// depends on |dr| only). Their scores are added first, P_d[c] = S[rt − d][c] +
+// S[rt + d][c] (the one row that exists where the other does not), and each row P_d,
+// d = 0..D with D = max(rt, H − 1 − rt), is summed over its W columns into a fresh
+// register, then added to the tile's total: Σ_rt (D + 1) of the H² row sums (560 of 729 at
+// 27x27), each step one multiply-add. The bound (SpatialWeighting::float_error_bound)
+// counts the roundings of this order.
+
+// pair[(d − 1)·W + c] = S[rt − d][c] + S[rt + d][c] for d = 1..m, from the scores s
+// (H x W); m = min(rt, H − 1 − rt), the rows with a partner on both sides.
+void make_pairs(const float* s, KIndex w, KIndex rt, KIndex m, float* pair) {
+  constexpr KIndex P = Vec<float>::lanes;
+  for (KIndex d = 1; d <= m; ++d) {
+    float* out = pair + (d - 1) * w;
+    const float* up = s + (rt - d) * w;
+    const float* dn = s + (rt + d) * w;
+    KIndex c = 0;
+    for (; c + P <= w; c += P) {
+      VF x, y;
+      __builtin_memcpy(&x, up + c, sizeof x);
+      __builtin_memcpy(&y, dn + c, sizeof y);
+      x = x + y;
+      __builtin_memcpy(out + c, &x, sizeof x);
+    }
+    for (; c < w; ++c) out[c] = up[c] + dn[c];
+  }
+}
+
+// Tiles [first, first + NT) of target row rt (one-row tiles, `lanes` columns each) of VS
+// views. Row d of the sum is S[rt] for d = 0, the pair sum pair[v] row d − 1 for
+// 1 ≤ d ≤ m, and the one source row that exists for m < d < rows: rt − d when `above`,
+// else rt + d.
+template <int VS, int NT>
+void weigh_paired_run(const SawTable<float>& t, const float* const* src, const float* const* pair,
+                      float* const* dst, KIndex rt, KIndex m, KIndex rows, bool above,
+                      KIndex first) {
+  using V = VF;
+  constexpr int lanes = Vec<float>::lanes;
+  const KIndex h = t.rows, w = t.cols, span = 2 * w - 1;
+  const float* base[NT];
+  KIndex ct[NT];
+  for (int j = 0; j < NT; ++j) {
+    ct[j] = (first + j) * lanes;
+    base[j] = t.windows + ((h - 1) * span + ct[j] + w - 1) * lanes;  // offset (0, ct − 0)
+  }
+  V acc[NT][VS], total[NT][VS];
+  for (int j = 0; j < NT; ++j)
+    for (int v = 0; v < VS; ++v) acc[j][v] = total[j][v] = splat(0.0f);
+  for (KIndex d = 0; d < rows; ++d) {
+    const KIndex row = d * span * lanes;
+    const float* p[VS];
+    for (int v = 0; v < VS; ++v)
+      p[v] = d == 0   ? src[v] + rt * w
+             : d <= m ? pair[v] + (d - 1) * w
+                      : src[v] + (above ? rt - d : rt + d) * w;
+    for (KIndex cs = 0; cs < w; ++cs) {
+      const KIndex step = row - cs * lanes;  // offset (d, ct − cs)
+      V b[VS];
+#pragma GCC unroll 8
+      for (int v = 0; v < VS; ++v) b[v] = splat(p[v][cs]);
+#pragma GCC unroll 8
+      for (int j = 0; j < NT; ++j) {
+        V k = *reinterpret_cast<const V*>(base[j] + step);
+        keep_in_register(k);
+#pragma GCC unroll 8
+        for (int v = 0; v < VS; ++v) acc[j][v] = madd(b[v], k, acc[j][v]);
+      }
+    }
+#pragma GCC unroll 8
+    for (int j = 0; j < NT; ++j)
+#pragma GCC unroll 8
+      for (int v = 0; v < VS; ++v) {
+        total[j][v] = total[j][v] + acc[j][v];
+        acc[j][v] = splat(0.0f);
+      }
+  }
+  for (int j = 0; j < NT; ++j)
+    for (int v = 0; v < VS; ++v) {
+      if (ct[j] + lanes <= w)  // the whole tile lies in the row: one store
+        __builtin_memcpy(dst[v] + rt * w + ct[j], &total[j][v], sizeof(V));
+      else
+        store_tile<float>(t, total[j][v], rt, ct[j], dst[v]);
+    }
+}
+
+template <int VS, int NT>
+void weigh_paired_tiles(const SawTable<float>& t, const float* const* src,
+                        const float* const* pair, float* const* dst, KIndex rt, KIndex m,
+                        KIndex rows, bool above, KIndex first) {
+  for (; first + NT <= t.tiles_across; first += NT)
+    weigh_paired_run<VS, NT>(t, src, pair, dst, rt, m, rows, above, first);
+  if constexpr (NT > 1)
+    weigh_paired_tiles<VS, NT / 2>(t, src, pair, dst, rt, m, rows, above, first);
+}
+
+// Every target row of VS views; scratch holds VS·H·W floats (the pair sums).
+template <int VS>
+void weigh_paired(const SawTable<float>& t, const float* const* src, float* const* dst,
+                  float* scratch) {
+  constexpr int nt = clamp_int(kRegs * 3 / 4 / VS, 1, 8);
+  const KIndex h = t.rows, w = t.cols;
+  float* pair[VS];
+  for (int v = 0; v < VS; ++v) pair[v] = scratch + v * h * w;
+  for (KIndex rt = 0; rt < h; ++rt) {
+    const bool above = rt > h - 1 - rt;  // the rows without a partner lie above rt
+    const KIndex m = above ? h - 1 - rt : rt, rows = (above ? rt : h - 1 - rt) + 1;
+    for (int v = 0; v < VS; ++v) make_pairs(src[v], w, rt, m, pair[v]);
+    weigh_paired_tiles<VS, nt>(t, src, pair, dst, rt, m, rows, above, 0);
+  }
+}
+
+void saw_float(const SawTable<float>& t, int views, const float* const* src, float* const* dst,
+               float* scratch) {
+  for (; views > kGroup; views -= kGroup, src += kGroup, dst += kGroup)
+    weigh_paired<kGroup>(t, src, dst, scratch);
+  switch (views) {
+    case 1:
+      return weigh_paired<1>(t, src, dst, scratch);
+    case 2:
+      return weigh_paired<2>(t, src, dst, scratch);
+    case 3:
+      return weigh_paired<3>(t, src, dst, scratch);
+    case 4:
+      return weigh_paired<4>(t, src, dst, scratch);
+    case 5:
+      return weigh_paired<5>(t, src, dst, scratch);
+    default:
+      return weigh_paired<6>(t, src, dst, scratch);
+  }
 }
 
 // NB targets side by side (independent chains hide the latency; unused chains repeat the

@@ -65,13 +65,16 @@ struct SawTable {
 struct Kernels {
   Isa isa;
   int lanes_double, lanes_float;  ///< lanes of one packet, the SAW tile size
-  /// R of `views` (1..6) views of one grid: dst[v][n] = Σ_i src[v][i]·k_ni, raster order.
-  /// Double: each product rounded, then added (no fusion). Float: each source row summed
-  /// on its own, then the rows (fused on AVX2/AVX-512).
+  /// R of `views` (1..6) views of one grid: dst[v][n] = Σ_i src[v][i]·k_ni, raster order,
+  /// each product rounded, then added (no fusion).
   void (*saw_double)(const SawTable<double>& t, int views, const double* const* src,
                      double* const* dst);
+  /// The float R of `views` (1..6) views of one grid, from a table of one-row tiles: for
+  /// target row rt the source rows rt − d and rt + d are added first, then each such
+  /// row pair is summed over its columns on its own (fused on AVX2/AVX-512), then the
+  /// pairs, d ascending. `scratch` holds views·rows·cols floats.
   void (*saw_float)(const SawTable<float>& t, int views, const float* const* src,
-                    float* const* dst);
+                    float* const* dst, float* scratch);
   /// The double R of `count` (1..8) targets (tr[j], tc[j]) of a rows x cols grid, from the
   /// scores src[j] of their views, through the mirrored kernel rows (`mirror`,
   /// [rows, 2·cols − 1]): the bits of saw_double.
