@@ -133,6 +133,12 @@ TEST(Dispatch, KthLargestIsTheSameOnEverySet) {
       std::copy(keys.begin(), keys.end(), a.begin());
       ASSERT_EQ(detail::kth_largest(a.data(), n, k, b.data(), c.data()),
                 sorted[std::size_t(k - 1)]);
+      std::vector<double> kept(a.size());  // read in place, left as it is
+      std::copy(keys.begin(), keys.end(), kept.begin());
+      ASSERT_EQ(detail::kth_largest_of(detail::kernels(), kept.data(), n, k, a.data(), b.data(),
+                                       c.data()),
+                sorted[std::size_t(k - 1)]);
+      ASSERT_TRUE(std::equal(keys.begin(), keys.end(), kept.begin()));
     }
   }
 }

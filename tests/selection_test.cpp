@@ -202,10 +202,16 @@ TEST(KthLargest, MatchesASortOnTiesInfinitiesAndSignedZeros) {
     std::vector<double> sorted = keys;
     std::sort(sorted.begin(), sorted.end(), std::greater<double>());
     std::vector<double> a(keys.size() + 8), b(a.size()), c(a.size());
+    std::vector<double> kept(keys.size() + 8);  // kth_largest_of reads it and leaves it
+    std::copy(keys.begin(), keys.end(), kept.begin());
     for (Index k = 1; k <= n; k += (n < 200 ? 1 : 1 + Index(rng() % 97))) {
       std::copy(keys.begin(), keys.end(), a.begin());
       const double got = detail::kth_largest(a.data(), n, k, b.data(), c.data());
       ASSERT_EQ(got, sorted[std::size_t(k - 1)]) << "trial " << trial << " n " << n << " k " << k;
+      const double of = detail::kth_largest_of(detail::kernels(), kept.data(), n, k, a.data(),
+                                               b.data(), c.data());
+      ASSERT_EQ(of, sorted[std::size_t(k - 1)]) << "trial " << trial << " n " << n << " k " << k;
+      ASSERT_TRUE(std::equal(keys.begin(), keys.end(), kept.begin())) << "trial " << trial;
     }
   }
 }

@@ -234,12 +234,11 @@ class HierarchicalSelector {
     }
   }
 
-  // The k-th largest of key[0..n) (1 <= k <= n), from a selection on a copy.
+  // The k-th largest of key[0..n) (1 <= k <= n); key is left as it is.
   double kth_largest(const double* key, Index n, Index k) noexcept {
     if (k == n) return *std::min_element(key, key + n);
-    double* tmp = scratch_.data();
-    std::copy(key, key + n, tmp);
-    return detail::kth_largest(*kernels_, tmp, n, k, scratch_b_.data(), scratch_c_.data());
+    return detail::kth_largest_of(*kernels_, key, n, k, scratch_.data(), scratch_b_.data(),
+                                  scratch_c_.data());
   }
 
   // Writes the global indices (base + i) of the k best of key[0..n), ascending, to out;
@@ -312,7 +311,7 @@ class HierarchicalSelector {
   Index survivors_ = 0;
   Index k_ = 0;
   std::vector<double> key_;                    // one view's local keys
-  std::vector<double> scratch_;                // a copy of keys for the k-th largest
+  std::vector<double> scratch_;                // the k-th largest's third buffer
   std::vector<double> scratch_b_, scratch_c_;  // its partition buffers
   std::vector<Index> survivor_;                // the M local survivors, ascending
   std::vector<double> global_key_;             // F of each survivor
