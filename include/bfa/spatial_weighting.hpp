@@ -193,7 +193,10 @@ class SpatialWeighting {
   /// R of every view in float (twice the lanes per instruction); no normalisation. For
   /// target row rt the scores of source rows rt − d and rt + d (the same kernel values
   /// for every target of the row) are added first; each such pair of rows is summed over
-  /// its W columns on its own, then the pairs, d ascending. Within `float_error_bound` of
+  /// its W columns on its own, then the pairs, d ascending (where a row of the kernel
+  /// set's tiles holds fewer than 6 accumulators, e.g. 16 columns of 16 lanes, each source
+  /// row in raster order is summed on its own instead, then the rows: within the same
+  /// bound, with no pair sums). Within `float_error_bound` of
   /// the double R; `Selector<float>` ranks on these and recomputes in double, with
   /// `exact_weights`, every token whose rank the bound leaves open.
   /// Requires options().enabled. `scratch` holds N floats (N = layout().num_tokens());
@@ -246,6 +249,8 @@ class SpatialWeighting {
   ///    sums, which are at most the pair's share of T: at most W·u·T over all pairs;
   ///  - each of the at most H additions of a pair's sum to the total by at most u·T;
   /// so at most (W + H + 3)·u·T to first order (1.01 covers the rest; 5 spare steps).
+  /// The raster-order form (source rows instead of pairs) rounds the same way, less the
+  /// pair sums.
   /// The double sum's own N_v steps and flushed or subnormal floats (at most 2⁻¹²⁶ per
   /// step, fewer than 4·N_v steps) add the rest. Requires options().enabled.
   double float_error_bound(Index v, double max_abs_score) const noexcept {

@@ -94,14 +94,17 @@ inline void store_tile(const SawTable<T>& t, const typename Vec<T>::type& acc, K
     for (KIndex b = 0; b < cols; ++b) r[(rt + a) * t.cols + ct + b] = acc[a * t.tile_cols + b];
 }
 
-// The double SAW. Tiles [first, first + NT) (raster order of tiles) of VS views. Source
-// i = (rs, cs), in ascending raster order, meets tile j through the window at offset
-// (rt_j − rs, ct_j − cs): the same pointer step for every tile. Each lane is one running
-// sum over all sources, in raster order.
+// Tiles [first, first + NT) (raster order of tiles) of VS views. Source i = (rs, cs), in
+// ascending raster order, meets tile j through the window at offset (rt_j − rs, ct_j − cs):
+// the same pointer step for every tile. In double each lane is one running sum over all
+// sources; in float (the float pass where a tile row is too short for the paired kernel
+// below) each source row is summed into a fresh register and added to a total at the
+// row's end.
 template <class T, int VS, int NT>
 void weigh_run(const SawTable<T>& t, const T* const* src, T* const* dst, KIndex first) {
   using V = typename Vec<T>::type;
   constexpr int lanes = Vec<T>::lanes;
+  constexpr bool kRowSums = sizeof(T) == 4;
   const KIndex h = t.rows, w = t.cols, span = 2 * w - 1;
   const T* base[NT];
   KIndex rt[NT], ct[NT];
@@ -110,9 +113,9 @@ void weigh_run(const SawTable<T>& t, const T* const* src, T* const* dst, KIndex 
     ct[j] = (first + j) % t.tiles_across * t.tile_cols;
     base[j] = t.windows + ((rt[j] + h - 1) * span + ct[j] + w - 1) * lanes;
   }
-  V acc[NT][VS];
+  V acc[NT][VS], total[NT][VS];
   for (int j = 0; j < NT; ++j)
-    for (int v = 0; v < VS; ++v) acc[j][v] = splat(T(0));
+    for (int v = 0; v < VS; ++v) acc[j][v] = total[j][v] = splat(T(0));
   for (KIndex rs = 0; rs < h; ++rs) {
     const KIndex row = rs * span * lanes;
     for (KIndex cs = 0; cs < w; ++cs) {
@@ -129,9 +132,19 @@ void weigh_run(const SawTable<T>& t, const T* const* src, T* const* dst, KIndex 
         for (int v = 0; v < VS; ++v) acc[j][v] = madd(b[v], k, acc[j][v]);
       }
     }
+    if constexpr (kRowSums) {
+#pragma GCC unroll 8
+      for (int j = 0; j < NT; ++j)
+#pragma GCC unroll 8
+        for (int v = 0; v < VS; ++v) {
+          total[j][v] = total[j][v] + acc[j][v];
+          acc[j][v] = splat(T(0));
+        }
+    }
   }
   for (int j = 0; j < NT; ++j)
-    for (int v = 0; v < VS; ++v) store_tile<T>(t, acc[j][v], rt[j], ct[j], dst[v]);
+    for (int v = 0; v < VS; ++v)
+      store_tile<T>(t, kRowSums ? total[j][v] : acc[j][v], rt[j], ct[j], dst[v]);
 }
 
 // Tiles [first, end) in runs of NT, the rest in runs of NT/2, ...
@@ -295,8 +308,16 @@ void weigh_paired(const SawTable<float>& t, const float* const* src, float* cons
   }
 }
 
+// The paired kernel sums one tile row at a time: where that row holds fewer than
+// kMinChains accumulators (tiles across x views), their multiply-add chains leave the
+// units idle (16x16 on AVX-512: one tile a row, 3 chains for 3 views), and the
+// raster-order kernel over several tile rows (with row sums) is faster.
+constexpr KIndex kMinChains = 6;
+
 void saw_float(const SawTable<float>& t, int views, const float* const* src, float* const* dst,
                float* scratch) {
+  if (t.tiles_across * (views < kGroup ? views : kGroup) < kMinChains)
+    return saw<float>(t, views, src, dst);
   for (; views > kGroup; views -= kGroup, src += kGroup, dst += kGroup)
     weigh_paired<kGroup>(t, src, dst, scratch);
   switch (views) {

@@ -72,7 +72,9 @@ struct Kernels {
   /// The float R of `views` (1..6) views of one grid, from a table of one-row tiles: for
   /// target row rt the source rows rt − d and rt + d are added first, then each such
   /// row pair is summed over its columns on its own (fused on AVX2/AVX-512), then the
-  /// pairs, d ascending. `scratch` holds views·rows·cols floats.
+  /// pairs, d ascending. Where a tile row holds too few tiles for the views (fewer than 6
+  /// accumulators), in raster order instead, each source row summed on its own, then
+  /// the rows. `scratch` holds views·rows·cols floats.
   void (*saw_float)(const SawTable<float>& t, int views, const float* const* src,
                     float* const* dst, float* scratch);
   /// The double R of `count` (1..8) targets (tr[j], tc[j]) of a rows x cols grid, from the
