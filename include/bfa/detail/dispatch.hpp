@@ -75,8 +75,8 @@ struct Kernels {
   /// pairs, d ascending. Where a tile row holds too few tiles for the views (fewer than 6
   /// accumulators), in raster order instead, each source row summed on its own, then
   /// the rows. `scratch` holds views·rows·cols floats.
-  void (*saw_float)(const SawTable<float>& t, int views, const float* const* src,
-                    float* const* dst, float* scratch);
+  void (*saw_float)(const SawTable<float>& t, int views, const float* const* src, float* const* dst,
+                    float* scratch);
   /// The double R of `count` (1..8) targets (tr[j], tc[j]) of a rows x cols grid, from the
   /// scores src[j] of their views, through the mirrored kernel rows (`mirror`,
   /// [rows, 2·cols − 1]): the bits of saw_double.
