@@ -234,12 +234,11 @@ class HierarchicalSelector {
     }
   }
 
-  // The k-th largest of key[0..n) (1 <= k <= n), from a selection on a copy.
+  // The k-th largest of key[0..n) (1 <= k <= n); key is left as it is.
   double kth_largest(const double* key, Index n, Index k) noexcept {
     if (k == n) return *std::min_element(key, key + n);
-    double* tmp = scratch_.data();
-    std::copy(key, key + n, tmp);
-    return detail::kth_largest(*kernels_, tmp, n, k, scratch_b_.data(), scratch_c_.data());
+    return detail::kth_largest_of(*kernels_, key, n, k, scratch_.data(), scratch_b_.data(),
+                                  scratch_c_.data());
   }
 
   // Writes the global indices (base + i) of the k best of key[0..n), ascending, to out;
@@ -312,7 +311,7 @@ class HierarchicalSelector {
   Index survivors_ = 0;
   Index k_ = 0;
   std::vector<double> key_;                    // one view's local keys
-  std::vector<double> scratch_;                // a copy of keys for the k-th largest
+  std::vector<double> scratch_;                // the k-th largest's third buffer
   std::vector<double> scratch_b_, scratch_c_;  // its partition buffers
   std::vector<Index> survivor_;                // the M local survivors, ascending
   std::vector<double> global_key_;             // F of each survivor
@@ -356,6 +355,7 @@ class Selector {
       if (options.saw.enabled) {
         const std::size_t n = std::size_t(layout.num_tokens()), v = std::size_t(layout.num_views());
         rf_.resize(n);
+        pairs_.resize(n);
         exact_.resize(n);
         targets_.resize(n);
         extremes_.resize(n + 1);  // one past: the branch-free scan writes before it counts
@@ -496,7 +496,7 @@ class Selector {
         }
         bound_[std::size_t(v)] = saw_.float_error_bound(v, m);
       }
-      saw_.weigh_float(out.intra.data(), rf_.data());  // the scores, non-finite ones 0
+      saw_.weigh_float(out.intra.data(), rf_.data(), pairs_.data());  // non-finite ones 0
       // Ŝ from the float R and the float extremes, with a bound on its distance to the
       // exact Ŝ; the exact extremes are summed only for a view whose tokens must be made
       // exact (ensure_extremes), or at once where the float range is too narrow to bound.
@@ -666,6 +666,7 @@ class Selector {
   Index recomputed_ = 0;
   // The float pass (Selector<float> with SAW on), all sized at construction.
   std::vector<float> rf_;                     // R in float
+  std::vector<float> pairs_;                  // weigh_float's scratch
   std::vector<unsigned char> exact_;          // 1 where refined_ holds the double value
   std::vector<Index> targets_;                // tokens to sum in double
   std::vector<Index> extremes_;               // candidates for the min and max of R
