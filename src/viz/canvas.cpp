@@ -353,20 +353,13 @@ const char* file_format_name(FileFormat format) noexcept {
 }
 
 Figure stack_figures(const std::vector<Figure>& figures, int gap, Rgb background) {
-  BFA_CHECK(gap >= 0, "stack gap is ", gap, " but must be >= 0");
-  long long width = 0;
-  long long height = 0;
-  int parts = 0;
-  for (const Figure& f : figures) {
-    if (f.empty()) continue;
-    width = std::max<long long>(width, f.width());
-    height += f.height() + (parts++ > 0 ? gap : 0);
-  }
-  if (parts == 0) return Figure();
-  internal::checked_pixels(width, height, "the stacked figure");
+  const Rect size = internal::stacked_size(
+      figures, gap, [](const Figure& f) { return Rect{0, 0, f.width(), f.height()}; },
+      "the stacked figure");
+  if (size.width == 0) return Figure();
   auto impl = std::make_shared<Figure::Impl>();
-  impl->width = static_cast<int>(width);
-  impl->height = static_cast<int>(height);
+  impl->width = size.width;
+  impl->height = size.height;
   impl->background = background;
   impl->recording = cairo_recording_surface_create(CAIRO_CONTENT_COLOR_ALPHA, nullptr);
   cairo_t* cr = cairo_create(impl->recording);

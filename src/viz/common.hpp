@@ -29,6 +29,26 @@ inline void check_image(const Image& image, const char* what) {
             " and needs ", 3 * pixels, " bytes of RGB but holds ", image.rgb.size());
 }
 
+// The size of `items` stacked top to bottom, `gap` pixels apart, empty ones skipped
+// (0 x 0 when all are): `size_of(item)` gives an item's Rect, `what` names the result in
+// the size check. stack_figures and stack_vertical share it.
+template <class Items, class SizeOf>
+Rect stacked_size(const Items& items, int gap, SizeOf size_of, const char* what) {
+  BFA_CHECK(gap >= 0, "stack gap is ", gap, " but must be >= 0");
+  long long width = 0;
+  long long height = 0;
+  int parts = 0;
+  for (const auto& item : items) {
+    const Rect r = size_of(item);
+    if (r.width <= 0 || r.height <= 0) continue;
+    width = std::max<long long>(width, r.width);
+    height += r.height + (parts++ > 0 ? gap : 0);
+  }
+  if (parts == 0) return Rect{};
+  checked_pixels(width, height, what);
+  return Rect{0, 0, static_cast<int>(width), static_cast<int>(height)};
+}
+
 inline void check_style(const FigureStyle& style) {
   BFA_CHECK(style.font_size >= 4.0 && style.font_size <= 128.0, "style.font_size is ",
             style.font_size, " pixels but must be in [4, 128]");

@@ -250,19 +250,15 @@ void fill_rect(Image& image, const Rect& rect, Rgb colour) noexcept {
 }
 
 Image stack_vertical(const std::vector<Image>& images, int gap, Rgb background) {
-  BFA_CHECK(gap >= 0, "stack gap is ", gap, " but must be >= 0");
-  long long width = 0;
-  long long height = 0;
-  int parts = 0;
-  for (const Image& image : images) {
-    check_image(image, "a picture to stack");
-    if (image.empty()) continue;
-    width = std::max<long long>(width, image.width);
-    height += image.height + (parts++ > 0 ? gap : 0);
-  }
-  if (parts == 0) return Image();
-  checked_pixels(width, height, "the stacked picture");
-  Image out(static_cast<int>(width), static_cast<int>(height), background);
+  const Rect size = internal::stacked_size(
+      images, gap,
+      [](const Image& image) {
+        check_image(image, "a picture to stack");
+        return Rect{0, 0, image.width, image.height};
+      },
+      "the stacked picture");
+  if (size.width == 0) return Image();
+  Image out(size.width, size.height, background);
   int y = 0;
   for (const Image& image : images) {
     if (image.empty()) continue;
