@@ -2,9 +2,9 @@
 
 #include <algorithm>
 #include <chrono>
-#include <numeric>
 #include <cmath>
 #include <nlohmann/json.hpp>
+#include <numeric>
 #include <sstream>
 
 #include "bfa/annotate.hpp"
@@ -171,7 +171,8 @@ double projection_topk_recall(const std::vector<Episode>& episodes) {
       Index k = 0;
       for (Index i = 0; i < n; ++i) {
         const auto row = fr.tokens.row(i);
-        z[std::size_t(i)] = std::max(double(row.dot(g.transpose())), double(row.dot(t.transpose())));
+        z[std::size_t(i)] =
+            std::max(double(row.dot(g.transpose())), double(row.dot(t.transpose())));
         k += fr.patch_labels[std::size_t(i)] >= 0.5f;
       }
       std::iota(order.begin(), order.end(), Index(0));
@@ -179,7 +180,8 @@ double projection_topk_recall(const std::vector<Episode>& episodes) {
         return z[std::size_t(a)] > z[std::size_t(b)] ||
                (z[std::size_t(a)] == z[std::size_t(b)] && a < b);
       });
-      for (Index i = 0; i < k; ++i) hits += fr.patch_labels[std::size_t(order[std::size_t(i)])] >= 0.5f;
+      for (Index i = 0; i < k; ++i)
+        hits += fr.patch_labels[std::size_t(order[std::size_t(i)])] >= 0.5f;
       relevant += double(k);
     }
   }

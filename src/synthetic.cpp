@@ -90,7 +90,7 @@ struct ArmPlan {
 struct ArmState {
   Phase phase = Phase::idle;
   Vec2 gripper;
-  double height = 1.0;  ///< 0 at the object, 1 at rest
+  double height = 1.0;   ///< 0 at the object, 1 at rest
   double closure = 0.0;  ///< the fingers: 0 open, 1 shut
   Vec2 target;
 };

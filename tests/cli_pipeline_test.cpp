@@ -576,8 +576,8 @@ TEST_F(CliViz, OverlayAndSelectDrawTheKeptTokens) {
   EXPECT_EQ(j.at("format"), "png");
 
   // --resize plain and another patch size; SVG by extension or by --format.
-  j = run_json("viz overlay --weights " + heads_path + " --tokens " + tokens_path + " --image 1=" +
-               cam + " --resize plain --patch 16x8 --output " + out);
+  j = run_json("viz overlay --weights " + heads_path + " --tokens " + tokens_path +
+               " --image 1=" + cam + " --resize plain --patch 16x8 --output " + out);
   o.placements[1] = viz::ImagePlacement{};
   expect_same_picture(out, viz::render_kept_overlay(layout, s.kept, images, o));
   j = run_json("viz overlay --weights " + heads_path + " --tokens " + tokens_path + " --image 1=" +

@@ -108,8 +108,7 @@ std::vector<viz::ImagePlacement> placements(const PictureArgs& p, const ViewLayo
                                             const std::vector<viz::Image>& images) {
   if (images.empty()) return {};
   PatchSize patch;
-  if (!parse_pair(p.patch, patch.width, patch.height, true) || patch.width < 1 ||
-      patch.height < 1)
+  if (!parse_pair(p.patch, patch.width, patch.height, true) || patch.width < 1 || patch.height < 1)
     throw UsageError("--patch '" + p.patch +
                      "' is not a patch size PW or PWxPH in encoder pixels (e.g. 14 or 14x14)");
   const ResizeMode mode = p.resize == "plain" ? ResizeMode::plain : ResizeMode::with_pad;
@@ -117,8 +116,8 @@ std::vector<viz::ImagePlacement> placements(const PictureArgs& p, const ViewLayo
   for (std::size_t v = 0; v < images.size(); ++v)
     if (!images[v].empty()) {
       try {
-        out[v] = viz::placement_for(mode, images[v].width, images[v].height,
-                                    layout.grid(Index(v)), patch);
+        out[v] = viz::placement_for(mode, images[v].width, images[v].height, layout.grid(Index(v)),
+                                    patch);
       } catch (const InvalidArgument& e) {
         throw UsageError("--image of view " + std::to_string(v) + " with --resize " + p.resize +
                          ": " + e.what());
@@ -227,9 +226,8 @@ viz::Figure heatmap(const ViewLayout& layout, const BasicSelection<float>& s, bo
   return viz::heatmap_figure(layout, values.data(), values.size(), images, h);
 }
 
-viz::Figure overlay(const ViewLayout& layout, const BasicSelection<float>& s,
-                    const PictureArgs& p, const std::vector<viz::Image>& images,
-                    bool with_title) {
+viz::Figure overlay(const ViewLayout& layout, const BasicSelection<float>& s, const PictureArgs& p,
+                    const std::vector<viz::Image>& images, bool with_title) {
   viz::OverlayOptions o;
   o.cell = p.cell;
   if (with_title) o.title = p.title_given ? p.title : "kept tokens";
@@ -283,7 +281,8 @@ std::vector<float> inter_scores(const FeaturesFile& f, Index episode, const std:
 void add_viz(CLI::App& root) {
   CLI::App* viz = root.add_subcommand(
       "viz",
-      "Draw pictures (PNG, SVG or PDF) of the scores and of what is kept: heatmap (S_intra or refined S per "
+      "Draw pictures (PNG, SVG or PDF) of the scores and of what is kept: heatmap (S_intra or "
+      "refined S per "
       "view), overlay (the kept tokens), select (both, from a scores file), timeline (S_inter of "
       "each camera over an episode). Prints the written file and its size as JSON.");
   viz->require_subcommand(1);

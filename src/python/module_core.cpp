@@ -721,8 +721,7 @@ class PyPruner {
     o.max_batch = max_batch;
     o.threads = threads;
     if (head_precision != "fp32" && head_precision != "bf16" && head_precision != "int8")
-      value_error("head_precision must be 'fp32', 'bf16' or 'int8', got '" + head_precision +
-                  "'");
+      value_error("head_precision must be 'fp32', 'bf16' or 'int8', got '" + head_precision + "'");
     o.head_precision = parse_head_precision(head_precision);
     o.force_head_precision = force_head_precision;
     if (o.head_precision != HeadPrecision::fp32 && precision == "float64")

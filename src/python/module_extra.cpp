@@ -782,7 +782,8 @@ tensors: the names; metadata: dict; tensor(name): float64 numpy copy; indices(na
       .def_property_readonly("height", &viz::Figure::height)
       // A copy: Python objects pointing into the figure would dangle once it is gone.
       .def_property_readonly(
-          "text_boxes", [](const viz::Figure& f) { return std::vector<viz::TextBox>(f.text_boxes()); })
+          "text_boxes",
+          [](const viz::Figure& f) { return std::vector<viz::TextBox>(f.text_boxes()); })
       .def("rasterise", &viz::Figure::rasterise)
       .def(
           "encode",
@@ -842,12 +843,10 @@ tensors: the names; metadata: dict; tensor(name): float64 numpy copy; indices(na
       .def_readwrite("placements", &viz::OverlayOptions::placements)
       .def_readwrite("style", &viz::OverlayOptions::style);
   py::class_<viz::Phase>(v, "TimelinePhase", "A labelled band of frames behind a timeline.")
-      .def(py::init([](Index first, Index last, const std::string& label,
-                       const std::string& lane) {
+      .def(py::init([](Index first, Index last, const std::string& label, const std::string& lane) {
              return viz::Phase{first, last, label, lane};
            }),
-           py::arg("first_frame"), py::arg("last_frame"), py::arg("label"),
-           py::arg("lane") = "")
+           py::arg("first_frame"), py::arg("last_frame"), py::arg("label"), py::arg("lane") = "")
       .def_readwrite("lane", &viz::Phase::lane)
       .def_readwrite("first_frame", &viz::Phase::first_frame)
       .def_readwrite("last_frame", &viz::Phase::last_frame)

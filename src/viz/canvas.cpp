@@ -31,8 +31,8 @@ std::vector<std::string> split_lines(const std::string& text) {
 
 void check_cairo(cairo_status_t status, const char* what) {
   if (status != CAIRO_STATUS_SUCCESS)
-    detail::fail<IoError>(detail::concat("Cairo could not ", what, ": ",
-                                         cairo_status_to_string(status)));
+    detail::fail<IoError>(
+        detail::concat("Cairo could not ", what, ": ", cairo_status_to_string(status)));
 }
 
 }  // namespace
@@ -284,8 +284,8 @@ Image Figure::rasterise() const {
         reinterpret_cast<const std::uint32_t*>(data + static_cast<std::ptrdiff_t>(y) * stride);
     for (int x = 0; x < f.width; ++x)
       out.set_pixel(x, y,
-                    Rgb{static_cast<std::uint8_t>(row[x] >> 16), static_cast<std::uint8_t>(row[x] >> 8),
-                        static_cast<std::uint8_t>(row[x])});
+                    Rgb{static_cast<std::uint8_t>(row[x] >> 16),
+                        static_cast<std::uint8_t>(row[x] >> 8), static_cast<std::uint8_t>(row[x])});
   }
   cairo_surface_destroy(s);
   return out;
@@ -345,16 +345,22 @@ FileFormat file_format_of(const std::string& path) {
 
 const char* file_format_name(FileFormat format) noexcept {
   switch (format) {
-    case FileFormat::png: return "png";
-    case FileFormat::svg: return "svg";
-    case FileFormat::pdf: return "pdf";
+    case FileFormat::png:
+      return "png";
+    case FileFormat::svg:
+      return "svg";
+    case FileFormat::pdf:
+      return "pdf";
   }
   return "?";
 }
 
 Figure stack_figures(const std::vector<Figure>& figures, int gap, Rgb background) {
   const Rect size = internal::stacked_size(
-      figures, gap, [](const Figure& f) { return Rect{0, 0, f.width(), f.height()}; },
+      figures, gap,
+      [](const Figure& f) {
+        return Rect{0, 0, f.width(), f.height()};
+      },
       "the stacked figure");
   if (size.width == 0) return Figure();
   auto impl = std::make_shared<Figure::Impl>();

@@ -18,7 +18,7 @@ struct Figure::Impl {
   std::vector<TextBox> boxes;
   cairo_surface_t* recording = nullptr;      // owned: the drawing
   std::vector<cairo_surface_t*> referenced;  // owned references to what it paints from
-  std::vector<Figure> parts;  // the figures a stack paints (kept alive with it)
+  std::vector<Figure> parts;                 // the figures a stack paints (kept alive with it)
   // Replaying a recording surface may build its index on first use: one replay at a time
   // of this drawing and of the parts it paints (recursive: a stack may hold one part twice).
   mutable std::recursive_mutex replaying;

@@ -93,7 +93,6 @@ inline Rect panel_size(const ViewLayout& layout, Index v, int cell) {
   return Rect{0, 0, static_cast<int>(w), static_cast<int>(h)};
 }
 
-
 inline std::uint8_t to_byte(double v) noexcept {
   return static_cast<std::uint8_t>(std::clamp(std::lround(v), 0L, 255L));
 }

@@ -17,7 +17,7 @@ using internal::name_of;
 constexpr Rgb kGridLight{228, 228, 228};
 // Band hues, laid over the plot translucently (light tints on white, mixed where the
 // bands of two lanes overlap) and drawn solid as the marker under each label.
-constexpr Rgb kBandHues[6] = {{66, 133, 244}, {244, 160, 0},  {52, 168, 83},
+constexpr Rgb kBandHues[6] = {{66, 133, 244}, {244, 160, 0}, {52, 168, 83},
                               {171, 71, 188}, {0, 172, 193}, {255, 112, 67}};
 constexpr double kBandAlpha = 0.2;
 
@@ -93,7 +93,8 @@ Figure timeline_impl(const T* scores, Index frames, Index views, const TimelineO
     hue_of.emplace(p.label, hue_of.size());
   }
   int lane_name_w = 0;
-  for (const std::string& l : lanes) lane_name_w = std::max(lane_name_w, ceil_px(canvas.text_width(l)));
+  for (const std::string& l : lanes)
+    lane_name_w = std::max(lane_name_w, ceil_px(canvas.text_width(l)));
 
   // The left column: the y-axis title (written upwards), then tick labels and lane names
   // right-aligned against the ticks.
@@ -167,8 +168,7 @@ Figure timeline_impl(const T* scores, Index frames, Index views, const TimelineO
   };
 
   // x ticks: a step whose labels have room, a gap apart.
-  const int x_label_room =
-      ceil_px(canvas.text_width(detail::concat(frames - 1))) + 2 * st.gap;
+  const int x_label_room = ceil_px(canvas.text_width(detail::concat(frames - 1))) + 2 * st.gap;
   const Index step = nice_step(frames - 1, std::max(1, pw / std::max(1, x_label_room)));
   std::vector<Index> x_ticks;
   for (Index f = 0; f < frames; f += step) x_ticks.push_back(f);
@@ -176,8 +176,8 @@ Figure timeline_impl(const T* scores, Index frames, Index views, const TimelineO
   const int x_axis_label_y = x_tick_label_y + line + st.gap / 2;
   double last_label_right = plot_right;
   for (const Index f : x_ticks)
-    last_label_right = std::max(last_label_right,
-                                frame_x(f) + canvas.text_width(detail::concat(f)) / 2);
+    last_label_right =
+        std::max(last_label_right, frame_x(f) + canvas.text_width(detail::concat(f)) / 2);
 
   // Legend: one entry per camera, a line sample in its colour and its name, in a box.
   std::vector<std::string> names(static_cast<std::size_t>(views));
@@ -195,7 +195,8 @@ Figure timeline_impl(const T* scores, Index frames, Index views, const TimelineO
 
   int width = std::max(legend.x + legend.width + st.margin,
                        2 * st.margin + ceil_px(canvas.text_width(opt.title)));
-  for (const PlacedLabel& l : placed) width = std::max(width, ceil_px(l.left + l.width) + st.margin);
+  for (const PlacedLabel& l : placed)
+    width = std::max(width, ceil_px(l.left + l.width) + st.margin);
   const double y_title_centre = plot.y + ph / 2.0;
   const int height = std::max({x_axis_label_y + line, legend.y + legend.height, plot_bottom,
                                ceil_px(y_title_centre + y_title_len / 2)}) +
@@ -218,8 +219,8 @@ Figure timeline_impl(const T* scores, Index frames, Index views, const TimelineO
   }
   for (std::size_t i = 0; i < opt.phases.size(); ++i) {
     const Phase& p = opt.phases[i];
-    canvas.fill(band_x0(p), plot.y, band_x1(p) - band_x0(p), ph,
-                kBandHues[hue_of[p.label] % 6], kBandAlpha);
+    canvas.fill(band_x0(p), plot.y, band_x1(p) - band_x0(p), ph, kBandHues[hue_of[p.label] % 6],
+                kBandAlpha);
   }
 
   // Grid lines, the axes box, ticks and tick labels.
