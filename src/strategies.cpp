@@ -16,7 +16,8 @@ constexpr double kNegInf = -std::numeric_limits<double>::infinity();
 // Shared pieces
 
 /// Moves the k best of idx[0..n) to the front: larger key[g] first, then the smaller
-/// global index g (SPEC §4's tie rule). The front is in no particular order.
+/// global index g (the tie rule of docs/semantics.md, "Selection"). The front is in no particular
+/// order.
 void top_k(Index* idx, Index n, Index k, const double* key) noexcept {
   if (k <= 0 || k >= n) return;
   std::nth_element(idx, idx + k, idx + n, [key](Index a, Index b) {
@@ -47,8 +48,9 @@ void finish_indices(const ViewLayout& layout, StrategyResult& out) noexcept {
   detail::fail<NonFiniteError>(detail::concat(what, "[", i, "] is ", x, " and strict mode is on"));
 }
 
-/// S_intra / S_inter as the selection sees them (SPEC §5: a non-finite score becomes 0, or
-/// throws in strict mode), then SAW and the normalisation (SPEC §3), all in double as in
+/// S_intra / S_inter as the selection sees them (a non-finite score becomes 0, or throws
+/// in strict mode: docs/semantics.md, "Non-finite numbers"), then SAW and the
+/// normalisation (docs/semantics.md, "Scores and SAW"), all in double as in
 /// Selector, so that `flat` and `adaptive_ratio` rank exactly what `bfapp` ranks.
 class ScoreStage {
  public:
@@ -101,7 +103,7 @@ class ScoreStage {
 };
 
 // ------------------------------------------------------------------------------------
-// bfapp, no_saw, no_inter: the library's Selector (SPEC §4)
+// bfapp, no_saw, no_inter: the library's Selector (docs/semantics.md, "Selection")
 
 class HierarchicalStrategy final : public Strategy {
  public:
@@ -434,7 +436,7 @@ class PoolStrategy final : public Strategy {
 };
 
 // ------------------------------------------------------------------------------------
-// dart: duplication-aware selection by pivot similarity (SPEC §8, embedding level)
+// dart: duplication-aware selection by pivot similarity (docs/strategies.md, embedding level)
 
 class DartStrategy final : public Strategy {
  public:
@@ -587,7 +589,7 @@ Strategy::Strategy(std::string name, const ViewLayout& layout, const StrategyOpt
       needs_(needs) {
   BFA_CHECK(layout.num_views() >= 1, "strategy '", name_, "' got a layout with V=0 views");
   BFA_CHECK(options.token_dim >= 0, "token_dim=", options.token_dim, " must be >= 0");
-  // HierarchicalSelector owns the α/β validation and the K of SPEC §4.
+  // HierarchicalSelector owns the α/β validation and K (docs/semantics.md, "Selection").
   budget_ =
       HierarchicalSelector(layout, options.selection.alpha, options.selection.beta).output_size();
 }

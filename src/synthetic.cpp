@@ -362,7 +362,7 @@ Episode make_episode(const SceneOptions& options, std::uint64_t seed) {
       for (const Vec2& d : distractors) vb.distractors.push_back(project(cam, d, obj));
     }
 
-    // Ground truth through annotate.hpp (SPEC §7).
+    // Ground truth through annotate.hpp (docs/annotation.md).
     fr.patch_labels.assign(std::size_t(ep.layout.num_tokens()), 0.0f);
     for (Index v = 0; v < V; ++v) {
       const ViewBoxes& vb = fr.boxes[std::size_t(v)];

@@ -1,5 +1,5 @@
-// Strategies of SPEC §8: each one against a naive oracle written here (full stable sorts,
-// explicit loops, exact integer arithmetic where the rule allows), hand-worked cases,
+// Strategies of docs/strategies.md: each one against a naive oracle written here (full stable
+// sorts, explicit loops, exact integer arithmetic where the rule allows), hand-worked cases,
 // properties shared by all, determinism of `random`, and allocation-free runs.
 //
 // Allocation counting: tests/alloc_counter.hpp.
@@ -75,7 +75,7 @@ void expect_well_formed(const ViewLayout& layout, const StrategyResult& r, Index
 // ------------------------------------------------------------------------------------
 // Oracles
 
-/// NaN ranks below every number, as SPEC §4's ranking does.
+/// NaN ranks below every number, as the library's ranking (docs/semantics.md, "Selection") does.
 double key_of(double x) {
   return std::isnan(x) ? -kInf : x;
 }
@@ -94,11 +94,12 @@ std::vector<Index> iota_n(Index n, Index first = 0) {
   return v;
 }
 
-/// SPEC §5 replacement, then Ŝ. The ranking oracles take Ŝ from the library's SAW kernel
-/// (itself checked against Eq. 3's double loop in spatial_weighting_test.cpp): Ŝ values
-/// that are equal in exact arithmetic (mirror positions) can differ in the last bit
-/// between two summation orders, and these tests are about the ranking rules, not about
-/// SAW's rounding. `saw_matches_eq3` below ties the two together within a tolerance.
+/// Non-finite scores replaced (docs/semantics.md, "Non-finite numbers"), then Ŝ. The ranking
+/// oracles take Ŝ from the library's SAW kernel (itself checked against Eq. 3's double loop in
+/// spatial_weighting_test.cpp): Ŝ values that are equal in exact arithmetic (mirror positions) can
+/// differ in the last bit between two summation orders, and these tests are about the ranking
+/// rules, not about SAW's rounding. `saw_matches_eq3` below ties the two together within a
+/// tolerance.
 std::vector<double> refined_oracle(const ViewLayout& layout, std::vector<double> intra,
                                    const SawOptions& saw) {
   for (double& x : intra)
@@ -130,7 +131,7 @@ std::vector<double> refined_eq3(const ViewLayout& layout, const std::vector<doub
   return ::testing::AssertionSuccess();
 }
 
-/// SPEC §4 with full stable sorts on given Ŝ.
+/// The hierarchical selection (docs/semantics.md, "Selection"), full stable sorts on given Ŝ.
 std::vector<Index> hierarchical_oracle(const ViewLayout& layout, const std::vector<double>& r,
                                        const std::vector<double>& inter,
                                        const std::vector<double>& alpha, double beta) {
@@ -262,7 +263,7 @@ RowMatrixXf pool_oracle(const RowMatrixXf& tokens, const ViewLayout& layout,
   return out;
 }
 
-/// SPEC §8's DART as written, with full stable sorts.
+/// DART (docs/strategies.md) as written, with full stable sorts.
 std::vector<Index> dart_oracle(const RowMatrixXf& t, Index k, Index pivots) {
   const Index N = t.rows(), p = std::min(pivots, k);
   std::vector<double> l1(static_cast<std::size_t>(N)), l2(static_cast<std::size_t>(N));

@@ -24,7 +24,7 @@ class UsageError : public std::runtime_error {
   using std::runtime_error::runtime_error;
 };
 
-/// The options `select` and `prune` share (SPEC §10).
+/// The options `select` and `prune` share (docs/cli.md).
 struct SelectionArgs {
   std::string alpha;  // "a" or "a0,a1,…"; empty: paper default for V
   double beta = kDefaultBeta;

@@ -59,7 +59,7 @@ Index showcase_frame(const Episode& e) {
   return best[best.size() / 2];
 }
 
-// Bands of constant interaction: which arms interact (SPEC §7), one band per run of
+// Bands of constant interaction: which arms interact (docs/annotation.md), one band per run of
 // frames, so bands never overlap and their labels never collide.
 std::vector<viz::Phase> interaction_bands(const Episode& e) {
   const auto names = camera_names(e.num_arms());

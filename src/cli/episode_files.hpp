@@ -7,7 +7,8 @@
 //
 // e is the episode number (the box and phase files' first column), F its frame count,
 // N = Σ H_v·W_v and V the number of grids in `grids` ("16x16,16x16,16x16"). Token row
-// (f, g) is frame f's token g in the global view-major raster order of SPEC §1.
+// (f, g) is frame f's token g in the global view-major raster order (docs/semantics.md,
+// "Geometry and inputs").
 
 #include <map>
 #include <optional>

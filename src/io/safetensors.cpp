@@ -1,5 +1,6 @@
 /// @file io/safetensors.cpp
-/// The safetensors reader's validation (SPEC §9), the element conversions and the writer.
+/// The safetensors reader's validation (docs/file-formats.md), the element conversions and the
+/// writer.
 ///
 /// The header is parsed with nlohmann-json's SAX interface rather than into a DOM: the
 /// DOM parser keeps the last of two equal keys silently, while a SAX handler sees every

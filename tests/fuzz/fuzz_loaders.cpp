@@ -1,5 +1,5 @@
-// libFuzzer harness for the loaders on top of the safetensors reader (SPEC §9): token
-// dumps (load_tokens), score files (load_scores) and heads (load_heads). Any bytes give
+// libFuzzer harness for the loaders on top of the safetensors reader (docs/file-formats.md):
+// token dumps (load_tokens), score files (load_scores) and heads (load_heads). Any bytes give
 // a bfa::FormatError or a value that keeps the loader's promises: the layout matches the
 // tensors, the matrices have the sizes the layout implies, float and double loads agree,
 // and heads written back by the writer load again with the same shapes.

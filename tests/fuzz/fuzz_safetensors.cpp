@@ -1,4 +1,4 @@
-// libFuzzer harness for the safetensors reader (SPEC §9): any bytes either give a
+// libFuzzer harness for the safetensors reader (docs/file-formats.md): any bytes either give a
 // bfa::FormatError or a file whose every tensor can be read in full, through every
 // accessor, without leaving the buffer. Built with ASan + UBSan by scripts/fuzz.sh.
 //

@@ -1,5 +1,6 @@
-"""An independent pure-numpy implementation of SPEC.md §3-4 (SAW, normalisation,
-hierarchical selection with the tie rule), written from the spec alone, for the tests."""
+"""An independent pure-numpy implementation of docs/semantics.md (SAW, normalisation,
+hierarchical selection with the tie rule), written from the specification alone, for the
+tests."""
 
 import math
 

@@ -1,4 +1,5 @@
-"""bfa.Selector and bfa.Pruner against an independent numpy implementation of SPEC §3-4."""
+"""bfa.Selector and bfa.Pruner against an independent numpy implementation of
+docs/semantics.md ("Scores and SAW", "Selection")."""
 
 import numpy as np
 import pytest

@@ -35,7 +35,7 @@ def _run_cli(*args):
 
 
 def _write_tokens(path, layout, tokens, cls=None):
-    """tokens.{v} [H_v, W_v, D] and cls [V, D_c] (SPEC §9)."""
+    """tokens.{v} [H_v, W_v, D] and cls [V, D_c] (docs/file-formats.md)."""
     parts, off = [], 0
     for v, (h, w) in enumerate(layout):
         parts.append((f"tokens.{v}", tokens[off : off + h * w].reshape(h, w, -1)))
@@ -152,7 +152,8 @@ def _bce(z, y):
 
 
 def test_aux_loss_by_hand():
-    """SPEC §6 term by term, in plain Python floats, for a batch of 2 with soft labels."""
+    """The auxiliary loss (docs/training.md) term by term, in plain Python floats, for a
+    batch of 2 with soft labels."""
     h = _seeded(5, 4, 3, None, (3,), (), "silu")
     t = torch.randn(2, N, 4, dtype=torch.float64)
     y = torch.rand(2, N, dtype=torch.float64)

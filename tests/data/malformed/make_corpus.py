@@ -1,5 +1,5 @@
 #!/usr/bin/python3
-"""Writes the malformed safetensors corpus (one file per rule of SPEC section 9) and its
+"""Writes the malformed safetensors corpus (one file per rule of docs/file-formats.md) and its
 README.md next to this script; with --seeds DIR, writes valid files into DIR instead (the
 fuzzer's seed corpus, see scripts/fuzz.sh).
 

@@ -6,8 +6,8 @@
 Needs only Debian's python3-torch and python3-numpy. Builds Intra-IP / Inter-IP heads as
 torch.nn.Sequential, saves their state_dict and a few observations as safetensors with the
 small writer below (not the library's), and records what torch computes: the sigmoid
-scores of both heads and, from an independent float64 implementation of SPEC §3–§4, the
-kept indices. The C++ test loads the same files with bfa and must agree.
+scores of both heads and, from an independent float64 implementation of docs/semantics.md
+(SAW, selection), the kept indices. The C++ test loads the same files with bfa and must agree.
 """
 import json
 import struct
@@ -71,7 +71,7 @@ def saw(scores, h, w, eps):
 
 
 def select(grids, intra, inter, alpha, beta, eps=0.01):
-    """SPEC §3–§4: minmax SAW, local then global top-k, ties to the smaller index."""
+    """minmax SAW, local then global top-k, ties to the smaller index (docs/semantics.md)."""
     refined, survivors, off = np.zeros(len(intra)), [], 0
     for v, (h, w) in enumerate(grids):
         n = h * w
