@@ -191,7 +191,31 @@ TEST(Cli, UsageErrorsPointAtTheHelpThatExplainsThem) {
   }
   // Before any command, and in a nested one.
   r = bfa_cli("--no-such-option");
-  EXPECT_NE(r.err.find("(see bfa --help)"), std::string::npos) << r.err;
+  EXPECT_NE(r.err.find("unknown option '--no-such-option' (see bfa --help)"), std::string::npos)
+      << r.err;
+  // An unknown command is named, with the commands there are (not "a subcommand is
+  // required", which the parser would say first).
+  r = bfa_cli("nope");
+  EXPECT_EQ(r.status, 2);
+  EXPECT_NE(r.err.find("unknown command 'nope' (the commands: select, prune, inspect"),
+            std::string::npos)
+      << r.err;
+  r = bfa_cli("viz nope");
+  EXPECT_EQ(r.status, 2);
+  EXPECT_NE(r.err.find("unknown command 'nope' (the commands: "), std::string::npos) << r.err;
+  EXPECT_NE(r.err.find("overlay"), std::string::npos) << r.err;
+  EXPECT_NE(r.err.find("(see bfa viz --help)"), std::string::npos) << r.err;
+  r = bfa_cli("select --nope");
+  EXPECT_EQ(r.status, 2);
+  EXPECT_NE(r.err.find("unknown option '--nope' (see bfa select --help)"), std::string::npos)
+      << r.err;
+  r = bfa_cli("select nope");
+  EXPECT_EQ(r.status, 2);
+  EXPECT_NE(r.err.find("unexpected argument 'nope' (see bfa select --help)"), std::string::npos)
+      << r.err;
+  r = bfa_cli("");
+  EXPECT_EQ(r.status, 2);
+  EXPECT_NE(r.err.find("A subcommand is required"), std::string::npos) << r.err;
   r = bfa_cli("viz overlay --output x.png");
   EXPECT_EQ(r.status, 2);
   EXPECT_NE(r.err.find("(see bfa viz overlay --help)"), std::string::npos) << r.err;

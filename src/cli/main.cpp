@@ -32,6 +32,27 @@ std::string help_hint(const CLI::App& app) {
   return " (see " + name + " --help)";
 }
 
+// `bfa nope`, `bfa --nope`, `bfa viz nope`, `bfa select --nope`: CLI11 checks that a
+// command and the required options were given before it reports the word it did not
+// know, so its "A subcommand is required" or "--scores is required" is replaced by the
+// unknown word (and, where a command belongs, the commands at that level).
+std::string parse_message(const CLI::App& app, const CLI::ParseError& e) {
+  const CLI::App* a = &app;
+  for (std::vector<CLI::App*> subs = a->get_subcommands(); !subs.empty();
+       subs = a->get_subcommands())
+    a = subs.front();
+  const std::vector<std::string> extra = a->remaining();
+  if (extra.empty() || extra.front().empty() ||
+      dynamic_cast<const CLI::RequiredError*>(&e) == nullptr)
+    return e.what();
+  if (extra.front()[0] == '-') return "unknown option '" + extra.front() + "'";
+  if (a->get_require_subcommand_min() == 0) return "unexpected argument '" + extra.front() + "'";
+  std::string names;
+  for (const CLI::App* sub : a->get_subcommands({}))
+    names += (names.empty() ? "" : ", ") + sub->get_name();
+  return "unknown command '" + extra.front() + "' (the commands: " + names + ")";
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -63,7 +84,7 @@ int main(int argc, char** argv) {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
     if (e.get_exit_code() == 0) return app.exit(e);  // --help, --version
-    std::cerr << "bfa: " << one_line(e.what()) << help_hint(app) << "\n";
+    std::cerr << "bfa: " << one_line(parse_message(app, e)) << help_hint(app) << "\n";
     return 2;
   } catch (const bfa::cli::UsageError& e) {
     std::cerr << "bfa: " << one_line(e.what()) << help_hint(app) << "\n";
