@@ -320,9 +320,13 @@ def main():
           f"batch rows are wall time; ratio = torch / bfa (> 1: bfa is faster); "
           f"selection_topk rows: torch's topk peer against bfa's selection")
     labels = [label for label, _ in benches]
+    # Each column at least two characters wider than its header, so long labels stay apart.
+    widths = {label: (max(12, len(label) + 5), max(14, len(label) + 10), max(12, len(label) + 8))
+              for label in labels}
     head = f"{'benchmark':<24}{'torch us':>11}"
     for label in labels:
-        head += f"{label + ' us':>12}{label + ' p99/p50':>14}{'torch/' + label:>12}"
+        w1, w2, w3 = widths[label]
+        head += f"{label + ' us':>{w1}}{label + ' p99/p50':>{w2}}{'torch/' + label:>{w3}}"
     print(head)
     print("-" * len(head))
     for name in names:
@@ -334,7 +338,8 @@ def main():
         for label in labels:
             c, _ = median_over_rounds(rounds[label], cxx, key)
             p99, _ = median_over_rounds(rounds[label], cxx, key.replace("p50", "p99"))
-            line += f"{c:>12.1f}{p99 / c:>14.2f}{t / c:>12.2f}"
+            w1, w2, w3 = widths[label]
+            line += f"{c:>{w1}.1f}{p99 / c:>{w2}.2f}{t / c:>{w3}.2f}"
         print(line)
     # Derived rows: prune over the floor, and batch scaling from 1 to 2 threads.
     print()
@@ -353,7 +358,9 @@ def main():
     # bench_common.hpp's CallTimer: thread CPU time, wall time, and wall time of the calls
     # without a context switch ("own core").
     print()
-    print(f"{'tail (p99/p50)':<24}" + "".join(f"{label + ' ' + m:>14}" for label in labels
+    tail_w = {label: max(14, len(label) + 7) for label in labels}
+    print(f"{'tail (p99/p50)':<24}" + "".join(f"{label + ' ' + m:>{tail_w[label]}}"
+                                               for label in labels
                                                for m in ("p50", "cpu", "wall", "own")))
     for name in [f"selection/{s}" for s in SHAPES if f"selection/{s}" in names] + (
             SPINS if not args.only else []):
@@ -361,9 +368,11 @@ def main():
         for label in labels:
             vals = {k: median_over_rounds(rounds[label], name, k)[0] for k in
                     ("cpu_p50_us", "cpu_p99_us", "p50_us", "p99_us", "own_p50_us", "own_p99_us")}
-            line += (f"{vals['cpu_p50_us']:>14.1f}{vals['cpu_p99_us'] / vals['cpu_p50_us']:>14.2f}"
-                     f"{vals['p99_us'] / vals['p50_us']:>14.2f}"
-                     f"{vals['own_p99_us'] / vals['own_p50_us']:>14.2f}")
+            w = tail_w[label]
+            line += (f"{vals['cpu_p50_us']:>{w}.1f}"
+                     f"{vals['cpu_p99_us'] / vals['cpu_p50_us']:>{w}.2f}"
+                     f"{vals['p99_us'] / vals['p50_us']:>{w}.2f}"
+                     f"{vals['own_p99_us'] / vals['own_p50_us']:>{w}.2f}")
         print(line)
     if args.json:
         with open(args.json, "w") as fh:
