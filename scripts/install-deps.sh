@@ -7,7 +7,7 @@ packages=(cmake g++ make pkg-config libeigen3-dev nlohmann-json3-dev libcli11-de
           libcairo2-dev fonts-dejavu-core
           libgtest-dev libbenchmark-dev libopenblas-dev
           python3-dev pybind11-dev libdlpack-dev python3-numpy python3-pytest python3-torch
-          libtorch-dev "$@")
+          libtorch-dev libsimde-dev "$@")
 missing=()
 for p in "${packages[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

@@ -70,18 +70,46 @@ foreach(isa baseline avx2)
   gtest_discover_tests(bfa_core_tests DISCOVERY_MODE PRE_TEST TEST_PREFIX "${isa}."
     PROPERTIES ENVIRONMENT "BFA_ISA=${isa};BFA_TEST_TMP=${CMAKE_CURRENT_BINARY_DIR}/tmp")
 endforeach()
-# The per-instruction-set kernel objects define nothing another object could share.
-if(CMAKE_NM)
-  add_test(NAME kernels.objects_are_isolated
-           COMMAND ${CMAKE_COMMAND} -DNM=${CMAKE_NM} "-DOBJECTS=$<TARGET_OBJECTS:bfa_kernels>"
-                   -P ${CMAKE_CURRENT_SOURCE_DIR}/cmake/check_kernel_objects.cmake)
-endif()
 # Its own executable: it replaces the C allocator to count allocations.
 bfa_add_test(bfa_alloc_tests alloc_test.cpp)
 foreach(isa baseline avx2)
   gtest_discover_tests(bfa_alloc_tests DISCOVERY_MODE PRE_TEST TEST_PREFIX "${isa}."
     PROPERTIES ENVIRONMENT "BFA_ISA=${isa}")
 endforeach()
+# The AVX-512 kernels run on any x86-64 CPU with AVX2 + FMA, emulated (SIMDe builds their
+# _mm512 operations from AVX2: cmake/BfaEmulatedKernels.cmake, src/kernels/kernel_isa.hpp),
+# for their bits and kept indices. The emulated tables go into the core and allocation
+# suites: the dispatch tests compare them with every native set, and each suite runs once
+# more on them in full (avx512emu.*, BFA_TEST_KERNELS=avx512emu: Selector,
+# SpatialWeighting, Pruner, the int8 and bf16 heads against their oracles).
+include(BfaEmulatedKernels)
+bfa_add_emulated_kernels(bfa_kernels_avx512emu emulated/kernels_avx512emu.cpp
+                         emulated/qgemm_kernels_avx512emu.cpp FEATURES AVX512)
+set(bfa_kernel_objects_checked $<TARGET_OBJECTS:bfa_kernels>)
+if(TARGET bfa_kernels_avx512emu)
+  foreach(t bfa_core_tests bfa_alloc_tests)
+    target_sources(${t} PRIVATE $<TARGET_OBJECTS:bfa_kernels_avx512emu>)
+    target_compile_definitions(${t} PRIVATE BFA_TEST_AVX512EMU=1)
+    gtest_discover_tests(${t} DISCOVERY_MODE PRE_TEST TEST_PREFIX "avx512emu."
+      PROPERTIES ENVIRONMENT
+        "BFA_TEST_KERNELS=avx512emu;BFA_TEST_TMP=${CMAKE_CURRENT_BINARY_DIR}/tmp")
+  endforeach()
+  list(APPEND bfa_kernel_objects_checked $<TARGET_OBJECTS:bfa_kernels_avx512emu>)
+else()
+  message(STATUS "bfa: SIMDe not found (Debian libsimde-dev) or not x86-64 GCC/Clang: "
+                 "the emulated AVX-512 kernel tests are skipped")
+  add_test(NAME avx512emu.skipped
+           COMMAND ${CMAKE_COMMAND} -E echo
+                   "skipped: the emulated AVX-512 kernels need SIMDe (libsimde-dev, scripts/install-deps.sh)")
+  set_tests_properties(avx512emu.skipped PROPERTIES SKIP_REGULAR_EXPRESSION "skipped:")
+endif()
+# The per-instruction-set kernel objects (the emulated ones too) define nothing another
+# object could share.
+if(CMAKE_NM)
+  add_test(NAME kernels.objects_are_isolated
+           COMMAND ${CMAKE_COMMAND} -DNM=${CMAKE_NM} "-DOBJECTS=${bfa_kernel_objects_checked}"
+                   -P ${CMAKE_CURRENT_SOURCE_DIR}/cmake/check_kernel_objects.cmake)
+endif()
 bfa_add_test(bfa_annotate_tests annotate_test.cpp)
 bfa_add_test(bfa_train_tests train_test.cpp)
 bfa_add_test(bfa_weights_tests weights_test.cpp)

@@ -25,19 +25,24 @@
 namespace bfa {
 namespace {
 
-std::vector<Isa> supported() {
-  std::vector<Isa> out;
-  for (Isa isa : {Isa::baseline, Isa::avx2, Isa::avx512})
-    if (isa_supported(isa)) out.push_back(isa);
-  return out;
+using testing::ForcedSet;
+using testing::KernelSet;
+const KernelSet kBaseline{"baseline", Isa::baseline};
+
+std::vector<KernelSet> supported() {
+  return testing::kernel_sets();
 }
 
-// Restores the set the environment chose when a test ends.
-struct ForcedIsa {
-  Isa before = active_isa();
-  explicit ForcedIsa(Isa isa) { set_isa(isa); }
-  ~ForcedIsa() { set_isa(before); }
-};
+std::uint64_t bits(double x) {
+  std::uint64_t b;
+  std::memcpy(&b, &x, sizeof b);
+  return b;
+}
+std::uint32_t bits(float x) {
+  std::uint32_t b;
+  std::memcpy(&b, &x, sizeof b);
+  return b;
+}
 
 struct PathResult {
   std::vector<double> r;       // apply with normalisation none
@@ -48,9 +53,9 @@ struct PathResult {
   std::vector<Index> kept;     // Selector<float> on the same scores
 };
 
-PathResult run_path(Isa isa, const ViewLayout& layout, const std::vector<double>& s,
+PathResult run_path(const KernelSet& isa, const ViewLayout& layout, const std::vector<double>& s,
                     const RowMatrixXf& rows) {
-  ForcedIsa forced(isa);
+  ForcedSet forced(isa);
   PathResult p;
   const Index n = layout.num_tokens();
   const SpatialWeighting saw(layout, {true, 0.01, Normalization::none});
@@ -84,10 +89,10 @@ TEST(Dispatch, EverySetGivesTheBaselineBits) {
   for (const ViewLayout& layout : layouts) {
     const auto s = oracle::uniform(rng, std::size_t(layout.num_tokens()));
     const RowMatrixXf rows = RowMatrixXf::Random(203, 1152 + 13);
-    const PathResult want = run_path(Isa::baseline, layout, s, rows);
+    const PathResult want = run_path(kBaseline, layout, s, rows);
     const SpatialWeighting saw(layout, {true, 0.01, Normalization::none});
-    for (Isa isa : supported()) {
-      SCOPED_TRACE(to_string(isa));
+    for (const KernelSet& isa : supported()) {
+      SCOPED_TRACE(isa.name);
       const PathResult got = run_path(isa, layout, s, rows);
       for (std::size_t i = 0; i < s.size(); ++i) {
         ASSERT_EQ(got.r[i], want.r[i]) << "token " << i;  // bit for bit (== on finite values)
@@ -95,7 +100,7 @@ TEST(Dispatch, EverySetGivesTheBaselineBits) {
       }
       ASSERT_EQ(got.exact, want.exact);
       {  // the views weighed together (in groups on some sets) give each view's own sums
-        ForcedIsa forced(isa);
+        ForcedSet forced(isa);
         const SpatialWeighting one(layout, {true, 0.01, Normalization::none});
         for (Index v = 0; v < layout.num_views(); ++v) {
           std::vector<double> r(std::size_t(layout.view_size(v)));
@@ -119,9 +124,9 @@ TEST(Dispatch, EverySetGivesTheBaselineBits) {
 
 TEST(Dispatch, KthLargestIsTheSameOnEverySet) {
   std::mt19937_64 rng(7);
-  for (Isa isa : supported()) {
-    SCOPED_TRACE(to_string(isa));
-    ForcedIsa forced(isa);
+  for (const KernelSet& isa : supported()) {
+    SCOPED_TRACE(isa.name);
+    ForcedSet forced(isa);
     for (int trial = 0; trial < 50; ++trial) {
       const Index n = 65 + Index(rng() % 3000);
       std::vector<double> keys(static_cast<std::size_t>(n));
@@ -154,7 +159,7 @@ TEST(Dispatch, GeluIsTheSameOnEverySetAndCloseToTheDefinition) {
   x[6] = -0.0f;
   std::vector<float> want = x;
   {
-    ForcedIsa forced(Isa::baseline);
+    ForcedSet forced(kBaseline);
     detail::kernels().gelu_float(want.data(), Index(want.size()));
   }
   for (std::size_t i = 0; i < x.size(); ++i) {
@@ -163,9 +168,9 @@ TEST(Dispatch, GeluIsTheSameOnEverySetAndCloseToTheDefinition) {
                 2e-6 * (1.0 + std::abs(d)))
         << "x " << x[i];
   }
-  for (Isa isa : supported()) {
-    SCOPED_TRACE(to_string(isa));
-    ForcedIsa forced(isa);
+  for (const KernelSet& isa : supported()) {
+    SCOPED_TRACE(isa.name);
+    ForcedSet forced(isa);
     for (std::size_t n : {std::size_t(1), std::size_t(15), std::size_t(16), x.size()}) {
       std::vector<float> got(x.begin(), x.begin() + std::ptrdiff_t(n));
       detail::kernels().gelu_float(got.data(), Index(n));
@@ -177,16 +182,6 @@ TEST(Dispatch, GeluIsTheSameOnEverySetAndCloseToTheDefinition) {
 // The selection's linear passes (dispatch.hpp), each against its plain loop: lengths with
 // and without vector tails, keys with many ties, NaN and ±inf where the pass allows them;
 // outputs sized exactly as the contract says (so that ASan sees any write past them).
-std::uint64_t bits(double x) {
-  std::uint64_t b;
-  std::memcpy(&b, &x, sizeof b);
-  return b;
-}
-std::uint32_t bits(float x) {
-  std::uint32_t b;
-  std::memcpy(&b, &x, sizeof b);
-  return b;
-}
 
 // Keys drawn from `distinct` values (many ties when small), or continuous for 0.
 std::vector<double> tied_keys(std::mt19937_64& rng, Index n, int distinct) {
@@ -202,9 +197,9 @@ const std::vector<Index> kLengths = {0, 1, 2, 3, 4, 5, 7, 8, 9, 15, 16, 17, 63, 
 TEST(Dispatch, RankingPassesAreThePlainLoopsOnEverySet) {
   std::mt19937_64 rng(31);
   const double inf = std::numeric_limits<double>::infinity();
-  for (Isa isa : supported()) {
-    SCOPED_TRACE(to_string(isa));
-    ForcedIsa forced(isa);
+  for (const KernelSet& isa : supported()) {
+    SCOPED_TRACE(isa.name);
+    ForcedSet forced(isa);
     const detail::Kernels& k = detail::kernels();
     for (Index n : kLengths)
       for (int distinct : {0, 3, 9}) {
@@ -289,9 +284,9 @@ TEST(Dispatch, RankingPassesAreThePlainLoopsOnEverySet) {
 }
 
 TEST(Dispatch, RankingPassesOnHandWorkedCases) {
-  for (Isa isa : supported()) {
-    SCOPED_TRACE(to_string(isa));
-    ForcedIsa forced(isa);
+  for (const KernelSet& isa : supported()) {
+    SCOPED_TRACE(isa.name);
+    ForcedSet forced(isa);
     const detail::Kernels& k = detail::kernels();
     // Ties at the threshold: the first two equal keys win, after every greater one.
     const std::vector<double> key = {3, 1, 3, 2, 3, 4, 3, 0, 3};
@@ -332,9 +327,9 @@ TEST(Dispatch, RankingPassesOnHandWorkedCases) {
 TEST(Dispatch, ConversionPassesAreThePlainLoopsOnEverySet) {
   std::mt19937_64 rng(37);
   std::uniform_real_distribution<double> wide(-3.0, 3.0);
-  for (Isa isa : supported()) {
-    SCOPED_TRACE(to_string(isa));
-    ForcedIsa forced(isa);
+  for (const KernelSet& isa : supported()) {
+    SCOPED_TRACE(isa.name);
+    ForcedSet forced(isa);
     const detail::Kernels& k = detail::kernels();
     for (Index n : kLengths) {
       SCOPED_TRACE(::testing::Message() << "n " << n);
@@ -414,13 +409,13 @@ TEST(Dispatch, TiedScoresKeepTheSameIndicesOnEverySet) {
                                              default_alpha(layout.num_views()), without.beta, false);
       std::vector<Index> want_saw;
       {
-        ForcedIsa forced(Isa::baseline);
+        ForcedSet forced(kBaseline);
         Selector<double> ref(layout, with_saw);
         want_saw = ref.select(intra_d.data(), inter_d.data()).kept;
       }
-      for (Isa isa : supported()) {
-        SCOPED_TRACE(to_string(isa));
-        ForcedIsa forced(isa);
+      for (const KernelSet& isa : supported()) {
+        SCOPED_TRACE(isa.name);
+        ForcedSet forced(isa);
         Selector<float> plain(layout, without), refined(layout, with_saw);
         const Selection got = plain.select(intra.data(), inter.data());
         ASSERT_EQ(got.kept, want_plain.kept);
@@ -433,10 +428,24 @@ TEST(Dispatch, TiedScoresKeepTheSameIndicesOnEverySet) {
 }
 
 TEST(Dispatch, TheForcedSetIsTheActiveOneAndUnknownSetsAreRefused) {
-  for (Isa isa : supported()) {
-    ForcedIsa forced(isa);
-    EXPECT_EQ(active_isa(), isa);
-    EXPECT_EQ(detail::kernels().isa, isa);
+  const detail::Kernels* const before = &detail::kernels();
+  const detail::QuantKernels* const before_quant = &detail::quant_kernels();
+  for (const KernelSet& isa : supported()) {
+    SCOPED_TRACE(isa.name);
+    {
+      ForcedSet forced(isa);
+      EXPECT_EQ(active_isa(), isa.isa);
+      EXPECT_EQ(detail::kernels().isa, isa.isa);
+      EXPECT_EQ(detail::quant_kernels().isa, isa.isa);
+      if (isa.kernels != nullptr) {  // an emulated set: its own tables, both of them
+        EXPECT_EQ(&detail::kernels(), isa.kernels);
+        EXPECT_EQ(&detail::quant_kernels(), isa.quant);
+      } else {
+        EXPECT_EQ(detail::used_quant_kernels(), nullptr);
+      }
+    }
+    EXPECT_EQ(&detail::kernels(), before);  // and the ones before are back
+    EXPECT_EQ(&detail::quant_kernels(), before_quant);
   }
   EXPECT_TRUE(isa_supported(Isa::baseline));
   if (!isa_supported(Isa::avx512)) {
@@ -444,7 +453,14 @@ TEST(Dispatch, TheForcedSetIsTheActiveOneAndUnknownSetsAreRefused) {
   }
   EXPECT_STREQ(to_string(Isa::avx2), "avx2");
   const char* env = std::getenv("BFA_ISA");
-  if (env == nullptr || *env == '\0') {  // empty: unset, as the library reads it
+  if (const char* emulated = testing::emulated_set_requested()) {  // the whole run emulated
+    const std::vector<KernelSet> sets = testing::emulated_kernel_sets();
+    ASSERT_FALSE(sets.empty());
+    EXPECT_STREQ(emulated, sets[0].name);
+    EXPECT_EQ(&detail::kernels(), sets[0].kernels);
+    EXPECT_EQ(&detail::quant_kernels(), sets[0].quant);
+    EXPECT_EQ(active_isa(), Isa::avx512);
+  } else if (env == nullptr || *env == '\0') {  // empty: unset, as the library reads it
     EXPECT_EQ(active_isa(), detected_isa());
   } else {
     EXPECT_STREQ(to_string(active_isa()), env);

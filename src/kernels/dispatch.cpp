@@ -1,6 +1,7 @@
 // The choice of the kernel set (include/bfa/detail/dispatch.hpp): once, from the CPU or
 // BFA_ISA, at the first call. Compiled with the library's own flags.
 #include "bfa/detail/dispatch.hpp"
+#include "bfa/detail/kernel_override.hpp"
 
 #include <atomic>
 #include <cstdlib>
@@ -48,6 +49,7 @@ Isa parse_isa(const char* name) {
 }
 
 std::atomic<const detail::Kernels*> g_forced{nullptr};
+std::atomic<const detail::QuantKernels*> g_forced_quant{nullptr};  // use_kernel_tables
 
 const detail::Kernels* from_environment() {
   const char* env = std::getenv("BFA_ISA");
@@ -92,6 +94,7 @@ bool isa_supported(Isa isa) noexcept {
 void set_isa(Isa isa) {
   BFA_CHECK(isa_supported(isa), "set_isa(", to_string(isa), ") but this CPU runs at most ",
             to_string(detected_isa()));
+  g_forced_quant.store(nullptr, std::memory_order_release);
   g_forced.store(table_of(isa), std::memory_order_release);
 }
 
@@ -105,6 +108,15 @@ const Kernels& kernels() {
   if (const Kernels* k = g_forced.load(std::memory_order_acquire)) return *k;
   static const Kernels* const chosen = from_environment();
   return *chosen;
+}
+
+void use_kernel_tables(const Kernels* k, const QuantKernels* q) noexcept {
+  g_forced_quant.store(k != nullptr ? q : nullptr, std::memory_order_release);
+  g_forced.store(q != nullptr ? k : nullptr, std::memory_order_release);
+}
+
+const QuantKernels* used_quant_kernels() noexcept {
+  return g_forced_quant.load(std::memory_order_acquire);
 }
 
 }  // namespace detail

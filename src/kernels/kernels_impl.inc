@@ -11,12 +11,7 @@
 // an anonymous namespace inside an ISA-named one. tests/CMakeLists.txt checks each object
 // for weak (shared) definitions.
 #include "bfa/detail/dispatch.hpp"
-
-#if defined(__AVX2__) || defined(__AVX512F__) || defined(__FMA__)
-#include <immintrin.h>
-#else
-#include <emmintrin.h>
-#endif
+#include "kernel_isa.hpp"  // BFA_KERNEL_AVX512 and the intrinsics (native or emulated)
 
 namespace bfa::kernels::BFA_KERNEL_ISA {
 namespace {
@@ -68,7 +63,7 @@ inline VD madd(VD b, VD k, VD acc) {
   return acc + b * k;
 }
 inline VF madd(VF b, VF k, VF acc) {
-#if defined(__AVX512F__)
+#if BFA_KERNEL_AVX512
   return (VF)_mm512_fmadd_ps((__m512)b, (__m512)k, (__m512)acc);
 #elif defined(__FMA__)
   return (VF)_mm256_fmadd_ps((__m256)b, (__m256)k, (__m256)acc);
@@ -79,10 +74,13 @@ inline VF madd(VF b, VF k, VF acc) {
 
 // Keeps the loaded packet in a register for all views: left alone, GCC folds the load
 // into every multiply-add that uses it, more loads than the ports sustain (3 views of
-// 27x27 in double: 48 us against 37 us). Emits nothing.
+// 27x27 in double: 48 us against 37 us). Emits nothing. A scheduling hint only: emulated
+// (kernel_isa.hpp) a 64-byte packet fits no register, and the hint is left out.
 template <class V>
-inline void keep_in_register(V& k) {
+inline void keep_in_register([[maybe_unused]] V& k) {
+#if !BFA_KERNEL_EMULATED
   __asm__("" : "+v"(k));
+#endif
 }
 
 template <class T>
@@ -453,7 +451,7 @@ bool kth_rounds([[maybe_unused]] double** pa, [[maybe_unused]] double** pb,
                 [[maybe_unused]] double** pc, [[maybe_unused]] KIndex* pn,
                 [[maybe_unused]] KIndex* pk, [[maybe_unused]] KIndex rounds,
                 [[maybe_unused]] double* result) {
-#if defined(__AVX512F__)
+#if BFA_KERNEL_AVX512
   double *a = *pa, *b = *pb, *c = *pc;
   KIndex n = *pn, k = *pk;
   bool found = false;

@@ -3,6 +3,7 @@
 #include <cstdint>
 
 #include "bfa/detail/dispatch.hpp"
+#include "bfa/detail/kernel_override.hpp"
 #include "bfa/detail/quant.hpp"
 #include "bfa/precision.hpp"
 
@@ -33,6 +34,7 @@ HeadPrecision running_head_precision(HeadPrecision requested, bool force) {
 namespace detail {
 
 const QuantKernels& quant_kernels() {
+  if (const QuantKernels* q = used_quant_kernels()) return *q;  // a test's tables
   switch (kernels().isa) {
 #if BFA_X86_KERNELS
     case Isa::avx512:

@@ -12,10 +12,7 @@
 // the multiplies per cycle on the cores measured, and without VNNI there is no fused
 // u8·s8 dot product to gain from.
 #include "bfa/detail/quant.hpp"
-
-#if defined(__AVX2__)
-#include <immintrin.h>
-#endif
+#include "kernel_isa.hpp"  // BFA_KERNEL_AVX512* and the intrinsics (native or emulated)
 
 namespace bfa::kernels::BFA_KERNEL_ISA {
 namespace {
