@@ -83,6 +83,18 @@ inline void keep_in_register([[maybe_unused]] V& k) {
 #endif
 }
 
+// One kernel packet of the window table: an aligned load (the table's packets are
+// 64-byte aligned, detail::SawTable). Emulated, the 64-byte load is made of two 32-byte
+// ones that would not fault on a packet aligned to 32 bytes only, so the alignment the
+// AVX-512 load needs is checked here instead (the emulated tests' only addition).
+template <class V, class T>
+inline V load_packet(const T* p) {
+#if BFA_KERNEL_EMULATED
+  if (reinterpret_cast<__UINTPTR_TYPE__>(p) % sizeof(V) != 0) __builtin_abort();
+#endif
+  return *reinterpret_cast<const V*>(p);
+}
+
 template <class T>
 inline void store_tile(const SawTable<T>& t, const typename Vec<T>::type& acc, KIndex rt, KIndex ct,
                        T* r) {
@@ -124,7 +136,7 @@ void weigh_run(const SawTable<T>& t, const T* const* src, T* const* dst, KIndex 
       for (int v = 0; v < VS; ++v) b[v] = splat(src[v][i]);
 #pragma GCC unroll 8
       for (int j = 0; j < NT; ++j) {
-        V k = *reinterpret_cast<const V*>(base[j] - step);
+        V k = load_packet<V>(base[j] - step);
         keep_in_register(k);
 #pragma GCC unroll 8
         for (int v = 0; v < VS; ++v) acc[j][v] = madd(b[v], k, acc[j][v]);
@@ -257,7 +269,7 @@ void weigh_paired_run(const SawTable<float>& t, const float* const* src, const f
       for (int v = 0; v < VS; ++v) b[v] = splat(p[v][cs]);
 #pragma GCC unroll 8
       for (int j = 0; j < NT; ++j) {
-        V k = *reinterpret_cast<const V*>(base[j] + step);
+        V k = load_packet<V>(base[j] + step);
         keep_in_register(k);
 #pragma GCC unroll 8
         for (int v = 0; v < VS; ++v) acc[j][v] = madd(b[v], k, acc[j][v]);
