@@ -17,6 +17,7 @@
 #include <vector>
 
 #include "bfa/heads.hpp"
+#include "bfa/pruner.hpp"
 #include "bfa/selection.hpp"
 #include "bfa/spatial_weighting.hpp"
 #include "isa_environment.hpp"
@@ -117,6 +118,242 @@ TEST(Dispatch, EverySetGivesTheBaselineBits) {
         for (Index i = layout.offset(v); i < layout.offset(v) + layout.view_size(v); ++i)
           ASSERT_LE(std::abs(double(got.rf[std::size_t(i)]) - want.r[std::size_t(i)]), bound)
               << "token " << i;
+      }
+    }
+  }
+}
+
+// The SAW sums of one set by their contracts (dispatch.hpp: Kernels::saw_double,
+// saw_float), in scalar code, for bit-for-bit comparison. The kernel at offset (dr, dc)
+// is SpatialWeighting's formula 1/(√(dr² + dc²) + ε), in double, rounded to float for the
+// float pass.
+double saw_kernel(Index dr, Index dc, double eps) {
+  return 1.0 / (std::sqrt(double(dr) * double(dr) + double(dc) * double(dc)) + eps);
+}
+
+// The double R: raster order, each product rounded, then added (every set).
+std::vector<double> double_saw_oracle(const ViewLayout& layout, const std::vector<double>& s,
+                                      double eps) {
+  std::vector<double> r(s.size());
+  for (Index v = 0; v < layout.num_views(); ++v) {
+    const Grid g = layout.grid(v);
+    const double* sv = s.data() + layout.offset(v);
+    for (Index n = 0; n < g.size(); ++n) {
+      double acc = 0.0;
+      for (Index i = 0; i < g.size(); ++i) {
+        const double p = sv[i] * saw_kernel(n / g.cols - i / g.cols, n % g.cols - i % g.cols, eps);
+        acc = acc + p;
+      }
+      r[std::size_t(layout.offset(v) + n)] = acc;
+    }
+  }
+  return r;
+}
+
+// The float R as the set sums it: one-row tiles of lanes_float columns; each step
+// acc + b·k fused (std::fma) on the sets with FMA, rounded twice on the baseline set. A
+// grid's views go through the kernel in passes of up to 6 (SpatialWeighting); where
+// tiles across x min(views of the pass, the set's group: 3 views with 16 registers, 6
+// with AVX-512's 32) is below 6 accumulators, raster order with row sums, else the paired
+// order: row d = 0 is S[rt], rows d ≤ m = min(rt, H − 1 − rt) the pair S[rt − d] +
+// S[rt + d], the rest the one row that exists; each row summed over its columns into a
+// fresh sum, then added to the total, d ascending.
+std::vector<float> float_saw_oracle(const ViewLayout& layout, const std::vector<float>& s,
+                                    double eps, Isa isa, int lanes) {
+  const bool fused = isa != Isa::baseline;
+  const Index group = isa == Isa::avx512 ? 6 : 3;
+  const auto madd = [fused](float b, float k, float acc) {
+    if (fused) return std::fma(b, k, acc);
+    const float p = b * k;
+    return acc + p;
+  };
+  // Views per pass: the views of each grid in order, 6 a pass.
+  std::vector<Index> pass_views(std::size_t(layout.num_views()));
+  {
+    std::vector<Grid> grids;
+    std::vector<std::vector<Index>> members;
+    for (Index v = 0; v < layout.num_views(); ++v) {
+      std::size_t t = 0;
+      while (t < grids.size() && grids[t] != layout.grid(v)) ++t;
+      if (t == grids.size()) grids.push_back(layout.grid(v)), members.emplace_back();
+      members[t].push_back(v);
+    }
+    for (const auto& m : members)
+      for (std::size_t j = 0; j < m.size(); ++j)
+        pass_views[std::size_t(m[j])] = Index(std::min<std::size_t>(m.size() - j / 6 * 6, 6));
+  }
+  std::vector<float> r(s.size());
+  for (Index v = 0; v < layout.num_views(); ++v) {
+    const Grid g = layout.grid(v);
+    const Index h = g.rows, w = g.cols, across = (w + lanes - 1) / lanes;
+    const bool raster = across * std::min(pass_views[std::size_t(v)], group) < 6;
+    const float* sv = s.data() + layout.offset(v);
+    float* rv = r.data() + layout.offset(v);
+    std::vector<float> row(static_cast<std::size_t>(w));
+    for (Index rt = 0; rt < h; ++rt)
+      for (Index ct = 0; ct < w; ++ct) {
+        float total = 0.0f;
+        if (raster) {
+          for (Index rs = 0; rs < h; ++rs) {
+            float acc = 0.0f;
+            for (Index cs = 0; cs < w; ++cs)
+              acc = madd(sv[rs * w + cs], float(saw_kernel(rt - rs, ct - cs, eps)), acc);
+            total = total + acc;
+          }
+        } else {
+          const Index m = std::min(rt, h - 1 - rt), rows = std::max(rt, h - 1 - rt) + 1;
+          for (Index d = 0; d < rows; ++d) {
+            for (Index c = 0; c < w; ++c)
+              row[std::size_t(c)] = d == 0  ? sv[rt * w + c]
+                                    : d <= m ? sv[(rt - d) * w + c] + sv[(rt + d) * w + c]
+                                    : rt - d >= 0 ? sv[(rt - d) * w + c]
+                                                  : sv[(rt + d) * w + c];
+            float acc = 0.0f;
+            for (Index cs = 0; cs < w; ++cs)
+              acc = madd(row[std::size_t(cs)], float(saw_kernel(d, ct - cs, eps)), acc);
+            total = total + acc;
+          }
+        }
+        rv[rt * w + ct] = total;
+      }
+  }
+  return r;
+}
+
+// Every SAW path of every set against the oracles above, bit for bit, at the shapes that
+// reach each branch: 1..6 views of a grid (every view group and the paired/raster guard
+// of each set), grids narrower and wider than one tile and not a multiple of any tile
+// (1 to 33 columns: tile edges of 4, 8 and 16 lanes), one row, one column, and mixed
+// layouts with several grids. The exact recomputation too (the double bits).
+TEST(Dispatch, SawSumsAreTheirOrderBitForBitAtEveryShape) {
+  std::mt19937_64 rng(4242);
+  const double eps = 0.01;
+  std::vector<ViewLayout> layouts;
+  for (Index v = 1; v <= 6; ++v)
+    for (Grid g : {Grid{16, 16}, Grid{27, 27}, Grid{9, 9}, Grid{5, 17}})
+      layouts.push_back(ViewLayout::uniform(v, g.rows, g.cols));
+  for (Grid g : {Grid{1, 1}, Grid{1, 33}, Grid{13, 1}, Grid{2, 3}, Grid{8, 8}, Grid{15, 16},
+                 Grid{16, 17}, Grid{11, 31}, Grid{4, 32}, Grid{7, 24}})
+    layouts.push_back(ViewLayout::uniform(2, g.rows, g.cols));
+  layouts.push_back(ViewLayout::uniform(7, 6, 11));  // a second pass of one view
+  layouts.push_back(ViewLayout({{5, 7}, {27, 27}, {1, 13}, {5, 7}, {16, 16}, {5, 7}}));
+  for (const ViewLayout& layout : layouts) {
+    SCOPED_TRACE(::testing::Message() << layout.num_views() << " views, first grid "
+                                      << layout.grid(0).rows << "x" << layout.grid(0).cols);
+    const std::size_t n = std::size_t(layout.num_tokens());
+    std::vector<float> sf(n);
+    for (std::size_t i = 0; i < n; ++i)  // scores with ties and zeros, as S_intra has
+      sf[i] = i % 5 == 0 ? float(rng() % 4) * 0.25f : float(rng() >> 40) * 0x1.0p-24f;
+    const std::vector<double> sd(sf.begin(), sf.end());
+    const std::vector<double> want_d = double_saw_oracle(layout, sd, eps);
+    std::vector<Index> all(n);
+    for (std::size_t i = 0; i < n; ++i) all[i] = Index(n - 1 - i);
+    for (const KernelSet& isa : supported()) {
+      SCOPED_TRACE(isa.name);
+      ForcedSet forced(isa);
+      const SpatialWeighting saw(layout, {true, eps, Normalization::none});
+      std::vector<double> r(n), exact(n);
+      saw.apply(sd.data(), r.data());
+      saw.exact_weights(sd.data(), all.data(), Index(n), exact.data());
+      for (std::size_t i = 0; i < n; ++i) {
+        ASSERT_EQ(bits(r[i]), bits(want_d[i])) << "double, token " << i;
+        ASSERT_EQ(bits(exact[i]), bits(want_d[n - 1 - i])) << "exact, token " << n - 1 - i;
+      }
+      const std::vector<float> want_f =
+          float_saw_oracle(layout, sf, eps, isa.isa, detail::kernels().lanes_float);
+      std::vector<float> rf(n, -1.0f);
+      saw.weigh_float(sf.data(), rf.data());
+      for (std::size_t i = 0; i < n; ++i)
+        ASSERT_EQ(bits(rf[i]), bits(want_f[i])) << "float, token " << i << ": " << rf[i]
+                                                << " against " << want_f[i];
+    }
+  }
+}
+
+// The whole selection at the deployed shapes (pi0: 3 views of 16x16; RDT: 3 and 6 views
+// of 27x27) and an odd mixed layout, every set, against the naive SPEC implementation
+// (oracle.hpp: its own double sums, minmax normalisation, full stable sorts).
+TEST(Dispatch, SelectionKeepsTheSpecIndicesAtTheDeployedShapesOnEverySet) {
+  std::mt19937_64 rng(2602);
+  const std::vector<ViewLayout> layouts = {
+      ViewLayout::uniform(3, 16, 16), ViewLayout::uniform(3, 27, 27),
+      ViewLayout::uniform(6, 27, 27), ViewLayout({{5, 7}, {9, 9}, {1, 13}, {5, 7}, {16, 17}})};
+  for (const ViewLayout& layout : layouts) {
+    SCOPED_TRACE(::testing::Message() << layout.num_views() << " views");
+    const std::size_t n = std::size_t(layout.num_tokens());
+    std::vector<float> intra(n), inter(std::size_t(layout.num_views()));
+    for (float& x : intra) x = float(rng() >> 40) * 0x1.0p-24f;
+    for (float& x : inter) x = 0.2f + float(rng() % 64) / 100.0f;
+    const SelectionOptions o;
+    const auto want = oracle::select(layout, std::vector<double>(intra.begin(), intra.end()),
+                                     std::vector<double>(inter.begin(), inter.end()),
+                                     default_alpha(layout.num_views()), o.beta, true, o.saw.eps,
+                                     to_string(o.saw.normalization));
+    for (const KernelSet& isa : supported()) {
+      SCOPED_TRACE(isa.name);
+      ForcedSet forced(isa);
+      Selector<float> sel(layout, o);
+      const Selection got = sel.select(intra.data(), inter.data());
+      ASSERT_EQ(got.kept, want.kept);
+      ASSERT_EQ(got.kept_per_view, want.kept_per_view);
+    }
+  }
+}
+
+// Pruner<float> end to end in each head precision (fp32, and bf16 and int8 forced: the
+// reduced-precision kernels of each set), prune and prune_batch: every set gives the
+// baseline set's rows and kept indices bit for bit (the heads' GEMMs are the same code on
+// every set, GELU and the int8 sums give the same bits, the selection the same indices).
+TEST(Dispatch, PrunerGivesTheBaselineRowsOnEverySetInEveryPrecision) {
+  std::mt19937_64 rng(1402);
+  const Index D = 44, B = 2;  // D: no multiple of the int8 depth step or of any lane count
+  const std::vector<ViewLayout> layouts = {ViewLayout::uniform(3, 16, 16),
+                                           ViewLayout::uniform(6, 27, 27),
+                                           ViewLayout({{5, 7}, {9, 9}, {1, 13}})};
+  for (const ViewLayout& layout : layouts) {
+    const Index N = layout.num_tokens();
+    const auto heads = Heads<float>::random(D, layout.num_views(), D, {24}, {10},
+                                            Activation::gelu, rng());
+    const RowMatrixXf t = RowMatrixXf::Random(B * N, D);
+    for (HeadPrecision precision :
+         {HeadPrecision::fp32, HeadPrecision::bf16, HeadPrecision::int8}) {
+      SCOPED_TRACE(::testing::Message() << layout.num_views() << " views, "
+                                        << to_string(precision));
+      PrunerOptions opt;
+      opt.head_precision = precision;
+      opt.force_head_precision = true;
+      opt.max_batch = B;
+      const auto run = [&](std::vector<std::vector<Index>>& kept, RowMatrixXf& single,
+                           RowMatrixXf& batch) {
+        Pruner<float> pruner(heads, layout, opt);
+        const Index K = pruner.output_size();
+        single.resize(B * K, D);
+        batch.resize(B * K, D);
+        kept.clear();
+        for (Index b = 0; b < B; ++b) {
+          RowMatrixXf o(K, D);
+          kept.push_back(
+              pruner.prune(TokenMap<float>(t.row(b * N).data(), N, D), mutable_token_map(o))
+                  .kept);
+          single.middleRows(b * K, K) = o;
+        }
+        pruner.prune_batch(B, token_map(t), mutable_token_map(batch));
+        for (Index b = 0; b < B; ++b) EXPECT_EQ(pruner.selection(b).kept, kept[std::size_t(b)]);
+      };
+      std::vector<std::vector<Index>> want_kept, got_kept;
+      RowMatrixXf want_single, want_batch, got_single, got_batch;
+      {
+        ForcedSet forced(kBaseline);
+        run(want_kept, want_single, want_batch);
+      }
+      ASSERT_EQ(want_single, want_batch);
+      for (const KernelSet& isa : supported()) {
+        SCOPED_TRACE(isa.name);
+        ForcedSet forced(isa);
+        run(got_kept, got_single, got_batch);
+        ASSERT_EQ(got_kept, want_kept);
+        ASSERT_TRUE(got_single == want_single);
+        ASSERT_TRUE(got_batch == want_batch);
       }
     }
   }
