@@ -8,8 +8,9 @@
 # the AVX-512 code's logic, for its bits and indices, never its speed, and never go into
 # the library. Give each file's BFA_KERNEL_ISA a namespace of its own (avx512emu, ...).
 #
-# FEATURES: AVX512 (F/DQ/BW/VL, as kernels_avx512.cpp is built; the default), AVX512_VNNI,
-# AVX512_BF16. Needs SIMDe's headers (Debian libsimde-dev; BFA_SIMDE_INCLUDE_DIR) and an
+# FEATURES: AVX512 (F/DQ/BW/VL, as kernels_avx512.cpp is built; always on), AVX512_VNNI,
+# AVX512_BF16. src/kernels/kernel_isa_emulated.hpp lists the _mm512 operations SIMDe 0.7.4
+# lacks or emulates with other bits than the hardware, and supplies some. Needs SIMDe's headers (Debian libsimde-dev; BFA_SIMDE_INCLUDE_DIR) and an
 # x86-64 GCC or Clang: otherwise no target is made, so callers test if(TARGET <target>).
 include_guard(GLOBAL)
 find_path(BFA_SIMDE_INCLUDE_DIR simde/x86/avx512.h
@@ -22,10 +23,8 @@ function(bfa_add_emulated_kernels target)
      NOT CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
     return()
   endif()
-  set(features ${arg_FEATURES})
-  if(NOT features)
-    set(features AVX512)
-  endif()
+  set(features AVX512 ${arg_FEATURES})  # VNNI and BF16 are on top of F/DQ/BW/VL
+  list(REMOVE_DUPLICATES features)
   list(TRANSFORM features PREPEND BFA_EMULATE_)
   add_library(${target} OBJECT ${arg_UNPARSED_ARGUMENTS})
   target_include_directories(${target} PRIVATE ${PROJECT_SOURCE_DIR}/include

@@ -95,6 +95,11 @@ if(TARGET bfa_kernels_avx512emu)
         "BFA_TEST_KERNELS=avx512emu;BFA_TEST_TMP=${CMAKE_CURRENT_BINARY_DIR}/tmp")
   endforeach()
   list(APPEND bfa_kernel_objects_checked $<TARGET_OBJECTS:bfa_kernels_avx512emu>)
+  # The emulation's VNNI and BF16 operations against the instructions' definitions.
+  bfa_add_emulated_kernels(bfa_intrinsics_avx512emu emulated/intrinsics_avx512emu.cpp
+                           FEATURES AVX512_VNNI AVX512_BF16)
+  target_sources(bfa_core_tests PRIVATE emulation_test.cpp
+                                        $<TARGET_OBJECTS:bfa_intrinsics_avx512emu>)
 else()
   message(STATUS "bfa: SIMDe not found (Debian libsimde-dev) or not x86-64 GCC/Clang: "
                  "the emulated AVX-512 kernel tests are skipped")

@@ -27,6 +27,8 @@
 #define BFA_KERNEL_EMULATED 1
 #define SIMDE_ENABLE_NATIVE_ALIASES
 #include <simde/x86/avx512.h>
+
+#include "kernel_isa_emulated.hpp"  // what SIMDe lacks, and the bf16 bits of the SDM
 #else
 #define BFA_KERNEL_EMULATED 0
 #if defined(__AVX2__) || defined(__AVX512F__) || defined(__FMA__)
