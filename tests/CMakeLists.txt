@@ -72,6 +72,10 @@ foreach(isa baseline avx2)
 endforeach()
 # Its own executable: it replaces the C allocator to count allocations.
 bfa_add_test(bfa_alloc_tests alloc_test.cpp)
+# isa_environment.hpp's test hook (src/kernels/kernel_override.hpp, not installed).
+foreach(t bfa_core_tests bfa_alloc_tests)
+  target_include_directories(${t} PRIVATE ${PROJECT_SOURCE_DIR}/src/kernels)
+endforeach()
 foreach(isa baseline avx2)
   gtest_discover_tests(bfa_alloc_tests DISCOVERY_MODE PRE_TEST TEST_PREFIX "${isa}."
     PROPERTIES ENVIRONMENT "BFA_ISA=${isa}")

@@ -15,7 +15,7 @@
 #include <vector>
 
 #include "bfa/detail/dispatch.hpp"
-#include "bfa/detail/kernel_override.hpp"
+#include "kernel_override.hpp"
 #include "bfa/detail/quant.hpp"
 
 #if BFA_TEST_AVX512EMU

@@ -1,7 +1,7 @@
 // The choice of the kernel set (include/bfa/detail/dispatch.hpp): once, from the CPU or
 // BFA_ISA, at the first call. Compiled with the library's own flags.
 #include "bfa/detail/dispatch.hpp"
-#include "bfa/detail/kernel_override.hpp"
+#include "kernel_override.hpp"
 
 #include <atomic>
 #include <cstdlib>

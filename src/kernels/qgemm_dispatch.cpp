@@ -3,7 +3,7 @@
 #include <cstdint>
 
 #include "bfa/detail/dispatch.hpp"
-#include "bfa/detail/kernel_override.hpp"
+#include "kernel_override.hpp"
 #include "bfa/detail/quant.hpp"
 #include "bfa/precision.hpp"
 

@@ -1,9 +1,9 @@
 #pragma once
-/// @file detail/kernel_override.hpp
-/// Test hook, not part of the API: runs bfa on kernel tables built outside the library
-/// (the tests' emulated AVX-512 set, cmake/BfaEmulatedKernels.cmake). Nothing in the
-/// library includes this header; the only cost on the normal path is one atomic load in
-/// quant_kernels().
+// Test hook, not part of the API (in src/, not installed): runs bfa on kernel tables
+// built outside the library (the tests' emulated AVX-512 set,
+// cmake/BfaEmulatedKernels.cmake). Only dispatch.cpp and qgemm_dispatch.cpp (which
+// implement it) and the tests include it; the only cost on the normal path is one atomic
+// load in quant_kernels().
 
 #include "bfa/detail/dispatch.hpp"
 
