@@ -11,14 +11,16 @@
 # FEATURES: AVX512 (F/DQ/BW/VL, as kernels_avx512.cpp is built; always on), AVX512_VNNI,
 # AVX512_BF16. src/kernels/kernel_isa_emulated.hpp lists the _mm512 operations SIMDe 0.7.4
 # lacks or emulates with other bits than the hardware, and supplies some. Needs SIMDe's headers (Debian libsimde-dev; BFA_SIMDE_INCLUDE_DIR) and an
-# x86-64 GCC or Clang: otherwise no target is made, so callers test if(TARGET <target>).
+# x86-64 GCC or Clang, and BFA_EMULATED_TESTS (on by default): otherwise no target is
+# made, so callers test if(TARGET <target>).
 include_guard(GLOBAL)
+option(BFA_EMULATED_TESTS "Build the tests' emulated AVX-512 kernels (needs SIMDe)" ON)
 find_path(BFA_SIMDE_INCLUDE_DIR simde/x86/avx512.h
           DOC "SIMDe headers (libsimde-dev): the tests' emulated AVX-512 kernels")
 
 function(bfa_add_emulated_kernels target)
   cmake_parse_arguments(PARSE_ARGV 1 arg "" "" "FEATURES")
-  if(NOT BFA_SIMDE_INCLUDE_DIR OR
+  if(NOT BFA_EMULATED_TESTS OR NOT BFA_SIMDE_INCLUDE_DIR OR
      NOT CMAKE_SYSTEM_PROCESSOR MATCHES "^(x86_64|AMD64|amd64)$" OR
      NOT CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
     return()

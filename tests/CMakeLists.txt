@@ -105,11 +105,11 @@ if(TARGET bfa_kernels_avx512emu)
   target_sources(bfa_core_tests PRIVATE emulation_test.cpp
                                         $<TARGET_OBJECTS:bfa_intrinsics_avx512emu>)
 else()
-  message(STATUS "bfa: SIMDe not found (Debian libsimde-dev) or not x86-64 GCC/Clang: "
-                 "the emulated AVX-512 kernel tests are skipped")
+  message(STATUS "bfa: the emulated AVX-512 kernel tests are skipped (SIMDe, Debian "
+                 "libsimde-dev, not found, BFA_EMULATED_TESTS off, or not x86-64 GCC/Clang)")
   add_test(NAME avx512emu.skipped
            COMMAND ${CMAKE_COMMAND} -E echo
-                   "skipped: the emulated AVX-512 kernels need SIMDe (libsimde-dev, scripts/install-deps.sh)")
+                   "skipped: the emulated AVX-512 kernels need SIMDe (libsimde-dev, scripts/install-deps.sh) and BFA_EMULATED_TESTS=ON")
   set_tests_properties(avx512emu.skipped PROPERTIES SKIP_REGULAR_EXPRESSION "skipped:")
 endif()
 # The per-instruction-set kernel objects (the emulated ones too) define nothing another
