@@ -37,7 +37,10 @@ function(bfa_add_emulated_kernels target)
   # The flags of bfa_kernels (src/kernels/CMakeLists.txt) but AVX2 + FMA for AVX-512.
   # -Wno-psabi: 64-byte vectors passed between the files' internal functions without
   # AVX-512 registers (a note about the calling convention, which nothing outside uses).
-  target_compile_options(${target} PRIVATE -mavx2 -mfma -ffp-contract=off -Wall -Wextra
-                                           -Wno-psabi)
+  # -fno-exceptions: kernels throw nothing, and under ASan SIMDe's out-of-line helpers
+  # would otherwise give the objects unwinding tables and a weak personality reference
+  # (which the isolation check, tests/cmake/check_kernel_objects.cmake, refuses).
+  target_compile_options(${target} PRIVATE -mavx2 -mfma -ffp-contract=off -fno-exceptions
+                                           -Wall -Wextra -Wno-psabi)
   set_target_properties(${target} PROPERTIES POSITION_INDEPENDENT_CODE ON)
 endfunction()

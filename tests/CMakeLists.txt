@@ -90,13 +90,18 @@ include(BfaEmulatedKernels)
 bfa_add_emulated_kernels(bfa_kernels_avx512emu emulated/kernels_avx512emu.cpp
                          emulated/qgemm_kernels_avx512emu.cpp FEATURES AVX512)
 set(bfa_kernel_objects_checked $<TARGET_OBJECTS:bfa_kernels>)
+# The whole-suite copies cost ~17 s of CI under ASan (the asan preset turns them off with
+# BFA_EMULATED_SUITE; its Dispatch.* and Emulation.* still run the emulated set there).
+option(BFA_EMULATED_SUITE "Run the core and allocation suites once more on the emulated AVX-512 set" ON)
 if(TARGET bfa_kernels_avx512emu)
   foreach(t bfa_core_tests bfa_alloc_tests)
     target_sources(${t} PRIVATE $<TARGET_OBJECTS:bfa_kernels_avx512emu>)
     target_compile_definitions(${t} PRIVATE BFA_TEST_AVX512EMU=1)
-    gtest_discover_tests(${t} DISCOVERY_MODE PRE_TEST TEST_PREFIX "avx512emu."
-      PROPERTIES ENVIRONMENT
-        "BFA_TEST_KERNELS=avx512emu;BFA_TEST_TMP=${CMAKE_CURRENT_BINARY_DIR}/tmp")
+    if(BFA_EMULATED_SUITE)
+      gtest_discover_tests(${t} DISCOVERY_MODE PRE_TEST TEST_PREFIX "avx512emu."
+        PROPERTIES ENVIRONMENT
+          "BFA_TEST_KERNELS=avx512emu;BFA_TEST_TMP=${CMAKE_CURRENT_BINARY_DIR}/tmp")
+    endif()
   endforeach()
   list(APPEND bfa_kernel_objects_checked $<TARGET_OBJECTS:bfa_kernels_avx512emu>)
   # The emulation's VNNI and BF16 operations against the instructions' definitions.

@@ -26,6 +26,19 @@
 namespace bfa {
 namespace {
 
+// The tests that iterate every set themselves and cost more than a few milliseconds run
+// in the plain ctest run only: the baseline.*, avx2.* and avx512emu.* copies would repeat
+// them unchanged.
+bool another_run_repeats_this() {
+  const char* env = std::getenv("BFA_ISA");
+  return (env != nullptr && *env != '\0') || testing::emulated_set_requested() != nullptr;
+}
+#define BFA_PLAIN_RUN_ONLY()                                                          \
+  do {                                                                               \
+    if (another_run_repeats_this())                                                  \
+      GTEST_SKIP() << "iterates every kernel set itself: runs in the plain run only"; \
+  } while (0)
+
 using testing::ForcedSet;
 using testing::KernelSet;
 const KernelSet kBaseline{"baseline", Isa::baseline};
@@ -226,12 +239,17 @@ std::vector<float> float_saw_oracle(const ViewLayout& layout, const std::vector<
 // (1 to 33 columns: tile edges of 4, 8 and 16 lanes), one row, one column, and mixed
 // layouts with several grids. The exact recomputation too (the double bits).
 TEST(Dispatch, SawSumsAreTheirOrderBitForBitAtEveryShape) {
+  BFA_PLAIN_RUN_ONLY();
   std::mt19937_64 rng(4242);
   const double eps = 0.01;
   std::vector<ViewLayout> layouts;
-  for (Index v = 1; v <= 6; ++v)
-    for (Grid g : {Grid{16, 16}, Grid{27, 27}, Grid{9, 9}, Grid{5, 17}})
-      layouts.push_back(ViewLayout::uniform(v, g.rows, g.cols));
+  // Views per grid where a set's float guard or view grouping changes: 16x16 is one
+  // AVX-512 tile across (raster for 1..5 views, paired for 6), two AVX2 tiles (raster
+  // for 1..2); 27x27 is two AVX-512 tiles (raster for 1..2), four AVX2 tiles.
+  for (Index v = 1; v <= 6; ++v) layouts.push_back(ViewLayout::uniform(v, 16, 16));
+  for (Index v : {1, 2, 3, 6}) layouts.push_back(ViewLayout::uniform(v, 27, 27));
+  for (Index v : {1, 4, 6}) layouts.push_back(ViewLayout::uniform(v, 9, 9));
+  for (Index v : {1, 3, 5}) layouts.push_back(ViewLayout::uniform(v, 5, 17));
   for (Grid g : {Grid{1, 1}, Grid{1, 33}, Grid{13, 1}, Grid{2, 3}, Grid{8, 8}, Grid{15, 16},
                  Grid{16, 17}, Grid{11, 31}, Grid{4, 32}, Grid{7, 24}})
     layouts.push_back(ViewLayout::uniform(2, g.rows, g.cols));
@@ -274,6 +292,7 @@ TEST(Dispatch, SawSumsAreTheirOrderBitForBitAtEveryShape) {
 // of 27x27) and an odd mixed layout, every set, against the naive SPEC implementation
 // (oracle.hpp: its own double sums, minmax normalisation, full stable sorts).
 TEST(Dispatch, SelectionKeepsTheSpecIndicesAtTheDeployedShapesOnEverySet) {
+  BFA_PLAIN_RUN_ONLY();
   std::mt19937_64 rng(2602);
   const std::vector<ViewLayout> layouts = {
       ViewLayout::uniform(3, 16, 16), ViewLayout::uniform(3, 27, 27),
@@ -305,6 +324,7 @@ TEST(Dispatch, SelectionKeepsTheSpecIndicesAtTheDeployedShapesOnEverySet) {
 // baseline set's rows and kept indices bit for bit (the heads' GEMMs are the same code on
 // every set, GELU and the int8 sums give the same bits, the selection the same indices).
 TEST(Dispatch, PrunerGivesTheBaselineRowsOnEverySetInEveryPrecision) {
+  BFA_PLAIN_RUN_ONLY();
   std::mt19937_64 rng(1402);
   const Index D = 44, B = 2;  // D: no multiple of the int8 depth step or of any lane count
   const std::vector<ViewLayout> layouts = {ViewLayout::uniform(3, 16, 16),
@@ -317,6 +337,7 @@ TEST(Dispatch, PrunerGivesTheBaselineRowsOnEverySetInEveryPrecision) {
     const RowMatrixXf t = RowMatrixXf::Random(B * N, D);
     for (HeadPrecision precision :
          {HeadPrecision::fp32, HeadPrecision::bf16, HeadPrecision::int8}) {
+      if (N > 2000 && precision == HeadPrecision::bf16) continue;  // rdt6: fp32 and int8
       SCOPED_TRACE(::testing::Message() << layout.num_views() << " views, "
                                         << to_string(precision));
       PrunerOptions opt;

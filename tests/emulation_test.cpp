@@ -15,6 +15,10 @@
 namespace bfa::testing::emulated {
 void dpbusd(const std::int32_t* src, const std::uint8_t* a, const std::int8_t* b,
             std::int32_t* out);
+void dpbusds(const std::int32_t* src, const std::uint8_t* a, const std::int8_t* b,
+             std::int32_t* out);
+void dpbusd_256(const std::int32_t* src, const std::uint8_t* a, const std::int8_t* b,
+                std::int32_t* out);
 void dpbf16(const float* src, const std::uint16_t* a, const std::uint16_t* b, float* out);
 void cvtne2ps(const float* a, const float* b, std::uint16_t* out);
 void cvtneps(const float* a, std::uint16_t* out);
@@ -168,25 +172,35 @@ TEST(Emulation, Bf16DotProductIsTheInstructionsDefinition) {
 }
 
 TEST(Emulation, Int8DotProductIsTheInstructionsDefinition) {
+  // vpdpbusd: src + Σ of four u8·s8 products per lane, wrapping; vpdpbusds saturates.
   std::mt19937_64 rng(18);
+  const std::int64_t lo = std::numeric_limits<std::int32_t>::min(),
+                     hi = std::numeric_limits<std::int32_t>::max();
   for (int trial = 0; trial < 300; ++trial) {
-    std::vector<std::int32_t> src(16), out(16);
+    std::vector<std::int32_t> src(16), out(16), sat(16), half(8);
     std::vector<std::uint8_t> a(64);
     std::vector<std::int8_t> b(64);
-    for (std::int32_t& x : src)
-      x = trial % 5 == 0 ? std::numeric_limits<std::int32_t>::max() - std::int32_t(rng() % 4)
-                         : std::int32_t(rng());
+    for (std::size_t i = 0; i < 16; ++i)  // near both bounds (overflow), or anywhere
+      src[i] = trial % 5 == 0   ? std::int32_t(hi - std::int64_t(rng() % 70000))
+               : trial % 5 == 1 ? std::int32_t(lo + std::int64_t(rng() % 70000))
+                                : std::int32_t(std::uint32_t(rng()));
     for (std::size_t i = 0; i < 64; ++i) {
       a[i] = trial % 7 == 0 ? 255 : std::uint8_t(rng());
-      b[i] = trial % 7 == 0 ? -128 : std::int8_t(rng());
+      b[i] = trial % 7 == 0 ? std::int8_t(trial % 2 ? -128 : 127) : std::int8_t(rng());
     }
     emu::dpbusd(src.data(), a.data(), b.data(), out.data());
+    emu::dpbusds(src.data(), a.data(), b.data(), sat.data());
+    emu::dpbusd_256(src.data(), a.data(), b.data(), half.data());
     for (std::size_t i = 0; i < 16; ++i) {
       std::int64_t s = src[i];
       for (std::size_t j = 0; j < 4; ++j)
         s += std::int64_t(a[4 * i + j]) * std::int64_t(b[4 * i + j]);
-      ASSERT_EQ(out[i], std::int32_t(std::uint32_t(std::uint64_t(s))))
-          << "lane " << i;  // wraps, as vpdpbusd does
+      const std::int32_t wrapped = std::int32_t(std::uint32_t(std::uint64_t(s)));
+      ASSERT_EQ(out[i], wrapped) << "lane " << i;
+      ASSERT_EQ(sat[i], std::int32_t(s < lo ? lo : s > hi ? hi : s)) << "lane " << i;
+      if (i < 8) {
+        ASSERT_EQ(half[i], wrapped) << "lane " << i;
+      }
     }
   }
 }

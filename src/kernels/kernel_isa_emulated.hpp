@@ -23,6 +23,11 @@
 //   SIMDe 0.7.4. Round to nearest even, zero and denormals to a zero of the same sign,
 //   infinity truncated, NaN truncated and made quiet (bit 6).
 // - _mm512_cvtpbh_ps (bf16 to fp32, exact): missing.
+// - _mm512_dpbusd_epi32, _mm512_dpbusds_epi32 and their 256-bit forms (vpdpbusd[s]):
+//   SIMDe's bits are right, but it adds in signed int32 vector arithmetic, whose overflow
+//   is undefined (UBSan stops on it); the instruction wraps (dpbusd) or saturates
+//   (dpbusds). Replaced by exact 16-bit products summed with _mm256_madd_epi16 and a
+//   wrapping or saturating add.
 // NaN payloads: where the hardware picks which NaN input to return (the SDM's priority
 // table), these return the one AVX2's FMA picks; bfa's kernels see no NaN there.
 
@@ -150,7 +155,62 @@ static inline __m512 bfa_emu_cvtpbh_ps(__m256bh a) {
                          _mm256_castsi256_ps(_mm256_slli_epi32(_mm256_cvtepu16_epi32(h[1]), 16)));
 }
 
+// vpdpbusd on 8 lanes without the accumulator: Σ_j a[4i + j]·b[4i + j], a unsigned and b
+// signed bytes, exact (|sum| ≤ 4·255·128, no int16 or int32 step can overflow).
+static inline __m256i bfa_emu_dpbu_sums(__m256i a, __m256i b) {
+  const __m256i low = _mm256_set1_epi16(0x00ff);
+  const __m256i a_even = _mm256_and_si256(a, low), a_odd = _mm256_srli_epi16(a, 8);
+  const __m256i b_even = _mm256_srai_epi16(_mm256_slli_epi16(b, 8), 8),
+                b_odd = _mm256_srai_epi16(b, 8);
+  return _mm256_add_epi32(_mm256_madd_epi16(a_even, b_even), _mm256_madd_epi16(a_odd, b_odd));
+}
+// src + sums, saturated to int32 (sums is small: only one bound can be passed).
+static inline __m256i bfa_emu_add_saturated(__m256i src, __m256i sums) {
+  const __m256i r = _mm256_add_epi32(src, sums);
+  // Overflow where src and sums have one sign and r the other.
+  const __m256i over = _mm256_srai_epi32(
+      _mm256_andnot_si256(_mm256_xor_si256(src, sums), _mm256_xor_si256(src, r)), 31);
+  const __m256i bound =
+      _mm256_xor_si256(_mm256_srai_epi32(sums, 31), _mm256_set1_epi32(0x7fffffff));  // max or min
+  return _mm256_blendv_epi8(r, bound, over);
+}
+static inline __m256i bfa_emu_dpbusd_256(__m256i src, __m256i a, __m256i b) {
+  return _mm256_add_epi32(src, bfa_emu_dpbu_sums(a, b));
+}
+static inline __m256i bfa_emu_dpbusds_256(__m256i src, __m256i a, __m256i b) {
+  return bfa_emu_add_saturated(src, bfa_emu_dpbu_sums(a, b));
+}
+static inline __m512i bfa_emu_join_si(__m256i lo, __m256i hi) {
+  __m512i r;
+  __builtin_memcpy(&r, &lo, 32);
+  __builtin_memcpy(reinterpret_cast<char*>(&r) + 32, &hi, 32);
+  return r;
+}
+static inline __m512i bfa_emu_dpbusd(__m512i src, __m512i a, __m512i b) {
+  __m256i s0, s1, a0, a1, b0, b1;
+  bfa_emu_split(&src, &s0, &s1);
+  bfa_emu_split(&a, &a0, &a1);
+  bfa_emu_split(&b, &b0, &b1);
+  return bfa_emu_join_si(bfa_emu_dpbusd_256(s0, a0, b0), bfa_emu_dpbusd_256(s1, a1, b1));
+}
+static inline __m512i bfa_emu_dpbusds(__m512i src, __m512i a, __m512i b) {
+  __m256i s0, s1, a0, a1, b0, b1;
+  bfa_emu_split(&src, &s0, &s1);
+  bfa_emu_split(&a, &a0, &a1);
+  bfa_emu_split(&b, &b0, &b1);
+  return bfa_emu_join_si(bfa_emu_dpbusds_256(s0, a0, b0), bfa_emu_dpbusds_256(s1, a1, b1));
+}
+
 }  // namespace bfa_emulated
+
+#undef _mm512_dpbusd_epi32
+#define _mm512_dpbusd_epi32(src, a, b) ::bfa_emulated::bfa_emu_dpbusd(src, a, b)
+#undef _mm512_dpbusds_epi32
+#define _mm512_dpbusds_epi32(src, a, b) ::bfa_emulated::bfa_emu_dpbusds(src, a, b)
+#undef _mm256_dpbusd_epi32
+#define _mm256_dpbusd_epi32(src, a, b) ::bfa_emulated::bfa_emu_dpbusd_256(src, a, b)
+#undef _mm256_dpbusds_epi32
+#define _mm256_dpbusds_epi32(src, a, b) ::bfa_emulated::bfa_emu_dpbusds_256(src, a, b)
 
 #undef _mm512_cvtepi32_ps
 #define _mm512_cvtepi32_ps(a) ::bfa_emulated::bfa_emu_cvtepi32_ps(a)

@@ -19,6 +19,21 @@ void dpbusd(const std::int32_t* src, const std::uint8_t* a, const std::int8_t* b
   _mm512_storeu_si512(out, r);
 }
 
+void dpbusds(const std::int32_t* src, const std::uint8_t* a, const std::int8_t* b,
+             std::int32_t* out) {
+  const __m512i r =
+      _mm512_dpbusds_epi32(_mm512_loadu_si512(src), _mm512_loadu_si512(a), _mm512_loadu_si512(b));
+  _mm512_storeu_si512(out, r);
+}
+
+void dpbusd_256(const std::int32_t* src, const std::uint8_t* a, const std::int8_t* b,
+                std::int32_t* out) {
+  const __m256i r = _mm256_dpbusd_epi32(_mm256_loadu_si256(reinterpret_cast<const __m256i*>(src)),
+                                        _mm256_loadu_si256(reinterpret_cast<const __m256i*>(a)),
+                                        _mm256_loadu_si256(reinterpret_cast<const __m256i*>(b)));
+  _mm256_storeu_si256(reinterpret_cast<__m256i*>(out), r);
+}
+
 void dpbf16(const float* src, const std::uint16_t* a, const std::uint16_t* b, float* out) {
   __m512bh va, vb;
   __builtin_memcpy(&va, a, 64);
