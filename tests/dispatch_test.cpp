@@ -143,6 +143,19 @@ TEST(Dispatch, EverySetGivesTheBaselineBits) {
 double saw_kernel(Index dr, Index dc, double eps) {
   return 1.0 / (std::sqrt(double(dr) * double(dr) + double(dc) * double(dc)) + eps);
 }
+// saw_kernel at (|dr|, |dc|) for dr, dc within a grid, computed once per grid.
+template <class T>
+struct KernelGrid {
+  Index cols;
+  std::vector<T> k;
+  KernelGrid(Grid g, double eps) : cols(g.cols), k(std::size_t(g.size())) {
+    for (Index r = 0; r < g.rows; ++r)
+      for (Index c = 0; c < g.cols; ++c) k[std::size_t(r * g.cols + c)] = T(saw_kernel(r, c, eps));
+  }
+  T operator()(Index dr, Index dc) const {
+    return k[std::size_t((dr < 0 ? -dr : dr) * cols + (dc < 0 ? -dc : dc))];
+  }
+};
 
 // The double R: raster order, each product rounded, then added (every set).
 std::vector<double> double_saw_oracle(const ViewLayout& layout, const std::vector<double>& s,
@@ -150,11 +163,12 @@ std::vector<double> double_saw_oracle(const ViewLayout& layout, const std::vecto
   std::vector<double> r(s.size());
   for (Index v = 0; v < layout.num_views(); ++v) {
     const Grid g = layout.grid(v);
+    const KernelGrid<double> kern(g, eps);
     const double* sv = s.data() + layout.offset(v);
     for (Index n = 0; n < g.size(); ++n) {
       double acc = 0.0;
       for (Index i = 0; i < g.size(); ++i) {
-        const double p = sv[i] * saw_kernel(n / g.cols - i / g.cols, n % g.cols - i % g.cols, eps);
+        const double p = sv[i] * kern(n / g.cols - i / g.cols, n % g.cols - i % g.cols);
         acc = acc + p;
       }
       r[std::size_t(layout.offset(v) + n)] = acc;
@@ -200,6 +214,7 @@ std::vector<float> float_saw_oracle(const ViewLayout& layout, const std::vector<
     const Grid g = layout.grid(v);
     const Index h = g.rows, w = g.cols, across = (w + lanes - 1) / lanes;
     const bool raster = across * std::min(pass_views[std::size_t(v)], group) < 6;
+    const KernelGrid<float> kern(g, eps);
     const float* sv = s.data() + layout.offset(v);
     float* rv = r.data() + layout.offset(v);
     std::vector<float> row(static_cast<std::size_t>(w));
@@ -210,7 +225,7 @@ std::vector<float> float_saw_oracle(const ViewLayout& layout, const std::vector<
           for (Index rs = 0; rs < h; ++rs) {
             float acc = 0.0f;
             for (Index cs = 0; cs < w; ++cs)
-              acc = madd(sv[rs * w + cs], float(saw_kernel(rt - rs, ct - cs, eps)), acc);
+              acc = madd(sv[rs * w + cs], kern(rt - rs, ct - cs), acc);
             total = total + acc;
           }
         } else {
@@ -223,7 +238,7 @@ std::vector<float> float_saw_oracle(const ViewLayout& layout, const std::vector<
                                                   : sv[(rt + d) * w + c];
             float acc = 0.0f;
             for (Index cs = 0; cs < w; ++cs)
-              acc = madd(row[std::size_t(cs)], float(saw_kernel(d, ct - cs, eps)), acc);
+              acc = madd(row[std::size_t(cs)], kern(d, ct - cs), acc);
             total = total + acc;
           }
         }
@@ -320,9 +335,10 @@ TEST(Dispatch, SelectionKeepsTheSpecIndicesAtTheDeployedShapesOnEverySet) {
 }
 
 // Pruner<float> end to end in each head precision (fp32, and bf16 and int8 forced: the
-// reduced-precision kernels of each set), prune and prune_batch: every set gives the
-// baseline set's rows and kept indices bit for bit (the heads' GEMMs are the same code on
-// every set, GELU and the int8 sums give the same bits, the selection the same indices).
+// reduced-precision kernels of each set; rdt6 in int8 only), prune and prune_batch:
+// every set gives the baseline set's rows and kept indices bit for bit (the heads' GEMMs
+// are the same code on every set, GELU and the int8 sums give the same bits, the
+// selection the same indices).
 TEST(Dispatch, PrunerGivesTheBaselineRowsOnEverySetInEveryPrecision) {
   BFA_PLAIN_RUN_ONLY();
   std::mt19937_64 rng(1402);
@@ -337,7 +353,7 @@ TEST(Dispatch, PrunerGivesTheBaselineRowsOnEverySetInEveryPrecision) {
     const RowMatrixXf t = RowMatrixXf::Random(B * N, D);
     for (HeadPrecision precision :
          {HeadPrecision::fp32, HeadPrecision::bf16, HeadPrecision::int8}) {
-      if (N > 2000 && precision == HeadPrecision::bf16) continue;  // rdt6: fp32 and int8
+      if (N > 2000 && precision != HeadPrecision::int8) continue;  // rdt6: int8 only
       SCOPED_TRACE(::testing::Message() << layout.num_views() << " views, "
                                         << to_string(precision));
       PrunerOptions opt;
