@@ -9,10 +9,20 @@
 # the library. Give each file's BFA_KERNEL_ISA a namespace of its own (avx512emu, ...).
 #
 # FEATURES: AVX512 (F/DQ/BW/VL, as kernels_avx512.cpp is built; always on), AVX512_VNNI,
-# AVX512_BF16. src/kernels/kernel_isa_emulated.hpp lists the _mm512 operations SIMDe 0.7.4
-# lacks or emulates with other bits than the hardware, and supplies some. Needs SIMDe's headers (Debian libsimde-dev; BFA_SIMDE_INCLUDE_DIR) and an
-# x86-64 GCC or Clang, and BFA_EMULATED_TESTS (on by default): otherwise no target is
-# made, so callers test if(TARGET <target>).
+# AVX512_BF16. src/kernels/kernel_isa_emulated.hpp lists the _mm512 operations SIMDe
+# 0.7.4 lacks or emulates with other bits than the hardware, and supplies some. Needs
+# SIMDe's headers (Debian libsimde-dev; BFA_SIMDE_INCLUDE_DIR), an x86-64 GCC or Clang
+# and BFA_EMULATED_TESTS (on by default): otherwise no target is made, so callers test
+# if(TARGET <target>). For example (tests/CMakeLists.txt):
+#
+#   bfa_add_emulated_kernels(my_kernels_avx512emu emulated/my_kernels_avx512emu.cpp
+#                            FEATURES AVX512_VNNI AVX512_BF16)
+#   if(TARGET my_kernels_avx512emu)
+#     target_sources(bfa_core_tests PRIVATE $<TARGET_OBJECTS:my_kernels_avx512emu>)
+#   endif()
+#
+# where emulated/my_kernels_avx512emu.cpp defines the macros of the native file with
+# BFA_KERNEL_ISA avx512emu (or another namespace) and includes its .inc.
 include_guard(GLOBAL)
 option(BFA_EMULATED_TESTS "Build the tests' emulated AVX-512 kernels (needs SIMDe)" ON)
 find_path(BFA_SIMDE_INCLUDE_DIR simde/x86/avx512.h
