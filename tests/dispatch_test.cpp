@@ -17,6 +17,7 @@
 #include <vector>
 
 #include "bfa/heads.hpp"
+#include "bfa/pruner.hpp"
 #include "bfa/selection.hpp"
 #include "bfa/spatial_weighting.hpp"
 #include "isa_environment.hpp"
@@ -25,19 +26,37 @@
 namespace bfa {
 namespace {
 
-std::vector<Isa> supported() {
-  std::vector<Isa> out;
-  for (Isa isa : {Isa::baseline, Isa::avx2, Isa::avx512})
-    if (isa_supported(isa)) out.push_back(isa);
-  return out;
+// The tests that iterate every set themselves and cost more than a few milliseconds run
+// in the plain ctest run only: the baseline.*, avx2.* and avx512emu.* copies would repeat
+// them unchanged.
+bool another_run_repeats_this() {
+  const char* env = std::getenv("BFA_ISA");
+  return (env != nullptr && *env != '\0') || testing::emulated_set_requested() != nullptr;
+}
+#define BFA_PLAIN_RUN_ONLY()                                                          \
+  do {                                                                               \
+    if (another_run_repeats_this())                                                  \
+      GTEST_SKIP() << "iterates every kernel set itself: runs in the plain run only"; \
+  } while (0)
+
+using testing::ForcedSet;
+using testing::KernelSet;
+const KernelSet kBaseline{"baseline", Isa::baseline};
+
+std::vector<KernelSet> supported() {
+  return testing::kernel_sets();
 }
 
-// Restores the set the environment chose when a test ends.
-struct ForcedIsa {
-  Isa before = active_isa();
-  explicit ForcedIsa(Isa isa) { set_isa(isa); }
-  ~ForcedIsa() { set_isa(before); }
-};
+std::uint64_t bits(double x) {
+  std::uint64_t b;
+  std::memcpy(&b, &x, sizeof b);
+  return b;
+}
+std::uint32_t bits(float x) {
+  std::uint32_t b;
+  std::memcpy(&b, &x, sizeof b);
+  return b;
+}
 
 struct PathResult {
   std::vector<double> r;       // apply with normalisation none
@@ -48,9 +67,9 @@ struct PathResult {
   std::vector<Index> kept;     // Selector<float> on the same scores
 };
 
-PathResult run_path(Isa isa, const ViewLayout& layout, const std::vector<double>& s,
+PathResult run_path(const KernelSet& isa, const ViewLayout& layout, const std::vector<double>& s,
                     const RowMatrixXf& rows) {
-  ForcedIsa forced(isa);
+  ForcedSet forced(isa);
   PathResult p;
   const Index n = layout.num_tokens();
   const SpatialWeighting saw(layout, {true, 0.01, Normalization::none});
@@ -84,10 +103,10 @@ TEST(Dispatch, EverySetGivesTheBaselineBits) {
   for (const ViewLayout& layout : layouts) {
     const auto s = oracle::uniform(rng, std::size_t(layout.num_tokens()));
     const RowMatrixXf rows = RowMatrixXf::Random(203, 1152 + 13);
-    const PathResult want = run_path(Isa::baseline, layout, s, rows);
+    const PathResult want = run_path(kBaseline, layout, s, rows);
     const SpatialWeighting saw(layout, {true, 0.01, Normalization::none});
-    for (Isa isa : supported()) {
-      SCOPED_TRACE(to_string(isa));
+    for (const KernelSet& isa : supported()) {
+      SCOPED_TRACE(isa.name);
       const PathResult got = run_path(isa, layout, s, rows);
       for (std::size_t i = 0; i < s.size(); ++i) {
         ASSERT_EQ(got.r[i], want.r[i]) << "token " << i;  // bit for bit (== on finite values)
@@ -95,7 +114,7 @@ TEST(Dispatch, EverySetGivesTheBaselineBits) {
       }
       ASSERT_EQ(got.exact, want.exact);
       {  // the views weighed together (in groups on some sets) give each view's own sums
-        ForcedIsa forced(isa);
+        ForcedSet forced(isa);
         const SpatialWeighting one(layout, {true, 0.01, Normalization::none});
         for (Index v = 0; v < layout.num_views(); ++v) {
           std::vector<double> r(std::size_t(layout.view_size(v)));
@@ -117,11 +136,271 @@ TEST(Dispatch, EverySetGivesTheBaselineBits) {
   }
 }
 
+// The SAW sums of one set by their contracts (dispatch.hpp: Kernels::saw_double,
+// saw_float), in scalar code, for bit-for-bit comparison. The kernel at offset (dr, dc)
+// is SpatialWeighting's formula 1/(√(dr² + dc²) + ε), in double, rounded to float for the
+// float pass.
+double saw_kernel(Index dr, Index dc, double eps) {
+  return 1.0 / (std::sqrt(double(dr) * double(dr) + double(dc) * double(dc)) + eps);
+}
+// saw_kernel at (|dr|, |dc|) for dr, dc within a grid, computed once per grid.
+template <class T>
+struct KernelGrid {
+  Index cols;
+  std::vector<T> k;
+  KernelGrid(Grid g, double eps) : cols(g.cols), k(std::size_t(g.size())) {
+    for (Index r = 0; r < g.rows; ++r)
+      for (Index c = 0; c < g.cols; ++c) k[std::size_t(r * g.cols + c)] = T(saw_kernel(r, c, eps));
+  }
+  T operator()(Index dr, Index dc) const {
+    return k[std::size_t((dr < 0 ? -dr : dr) * cols + (dc < 0 ? -dc : dc))];
+  }
+};
+
+// The double R: raster order, each product rounded, then added (every set).
+std::vector<double> double_saw_oracle(const ViewLayout& layout, const std::vector<double>& s,
+                                      double eps) {
+  std::vector<double> r(s.size());
+  for (Index v = 0; v < layout.num_views(); ++v) {
+    const Grid g = layout.grid(v);
+    const KernelGrid<double> kern(g, eps);
+    const double* sv = s.data() + layout.offset(v);
+    for (Index n = 0; n < g.size(); ++n) {
+      double acc = 0.0;
+      for (Index i = 0; i < g.size(); ++i) {
+        const double p = sv[i] * kern(n / g.cols - i / g.cols, n % g.cols - i % g.cols);
+        acc = acc + p;
+      }
+      r[std::size_t(layout.offset(v) + n)] = acc;
+    }
+  }
+  return r;
+}
+
+// The float R as the set sums it: one-row tiles of lanes_float columns; each step
+// acc + b·k fused (std::fma) on the sets with FMA, rounded twice on the baseline set. A
+// grid's views go through the kernel in passes of up to 6 (SpatialWeighting); where
+// tiles across x min(views of the pass, the set's group: 3 views with 16 registers, 6
+// with AVX-512's 32) is below 6 accumulators, raster order with row sums, else the paired
+// order: row d = 0 is S[rt], rows d ≤ m = min(rt, H − 1 − rt) the pair S[rt − d] +
+// S[rt + d], the rest the one row that exists; each row summed over its columns into a
+// fresh sum, then added to the total, d ascending.
+std::vector<float> float_saw_oracle(const ViewLayout& layout, const std::vector<float>& s,
+                                    double eps, Isa isa, int lanes) {
+  const bool fused = isa != Isa::baseline;
+  const Index group = isa == Isa::avx512 ? 6 : 3;
+  const auto madd = [fused](float b, float k, float acc) {
+    if (fused) return std::fma(b, k, acc);
+    const float p = b * k;
+    return acc + p;
+  };
+  // Views per pass: the views of each grid in order, 6 a pass.
+  std::vector<Index> pass_views(std::size_t(layout.num_views()));
+  {
+    std::vector<Grid> grids;
+    std::vector<std::vector<Index>> members;
+    for (Index v = 0; v < layout.num_views(); ++v) {
+      std::size_t t = 0;
+      while (t < grids.size() && grids[t] != layout.grid(v)) ++t;
+      if (t == grids.size()) grids.push_back(layout.grid(v)), members.emplace_back();
+      members[t].push_back(v);
+    }
+    for (const auto& m : members)
+      for (std::size_t j = 0; j < m.size(); ++j)
+        pass_views[std::size_t(m[j])] = Index(std::min<std::size_t>(m.size() - j / 6 * 6, 6));
+  }
+  std::vector<float> r(s.size());
+  for (Index v = 0; v < layout.num_views(); ++v) {
+    const Grid g = layout.grid(v);
+    const Index h = g.rows, w = g.cols, across = (w + lanes - 1) / lanes;
+    const bool raster = across * std::min(pass_views[std::size_t(v)], group) < 6;
+    const KernelGrid<float> kern(g, eps);
+    const float* sv = s.data() + layout.offset(v);
+    float* rv = r.data() + layout.offset(v);
+    std::vector<float> row(static_cast<std::size_t>(w));
+    for (Index rt = 0; rt < h; ++rt)
+      for (Index ct = 0; ct < w; ++ct) {
+        float total = 0.0f;
+        if (raster) {
+          for (Index rs = 0; rs < h; ++rs) {
+            float acc = 0.0f;
+            for (Index cs = 0; cs < w; ++cs)
+              acc = madd(sv[rs * w + cs], kern(rt - rs, ct - cs), acc);
+            total = total + acc;
+          }
+        } else {
+          const Index m = std::min(rt, h - 1 - rt), rows = std::max(rt, h - 1 - rt) + 1;
+          for (Index d = 0; d < rows; ++d) {
+            for (Index c = 0; c < w; ++c)
+              row[std::size_t(c)] = d == 0  ? sv[rt * w + c]
+                                    : d <= m ? sv[(rt - d) * w + c] + sv[(rt + d) * w + c]
+                                    : rt - d >= 0 ? sv[(rt - d) * w + c]
+                                                  : sv[(rt + d) * w + c];
+            float acc = 0.0f;
+            for (Index cs = 0; cs < w; ++cs)
+              acc = madd(row[std::size_t(cs)], kern(d, ct - cs), acc);
+            total = total + acc;
+          }
+        }
+        rv[rt * w + ct] = total;
+      }
+  }
+  return r;
+}
+
+// Every SAW path of every set against the oracles above, bit for bit, at the shapes that
+// reach each branch: 1..6 views of a grid (every view group and the paired/raster guard
+// of each set), grids narrower and wider than one tile and not a multiple of any tile
+// (1 to 33 columns: tile edges of 4, 8 and 16 lanes), one row, one column, and mixed
+// layouts with several grids. The exact recomputation too (the double bits).
+TEST(Dispatch, SawSumsAreTheirOrderBitForBitAtEveryShape) {
+  BFA_PLAIN_RUN_ONLY();
+  std::mt19937_64 rng(4242);
+  const double eps = 0.01;
+  std::vector<ViewLayout> layouts;
+  // Views per grid where a set's float guard or view grouping changes: 16x16 is one
+  // AVX-512 tile across (raster for 1..5 views, paired for 6), two AVX2 tiles (raster
+  // for 1..2); 27x27 is two AVX-512 tiles (raster for 1..2), four AVX2 tiles.
+  for (Index v = 1; v <= 6; ++v) layouts.push_back(ViewLayout::uniform(v, 16, 16));
+  for (Index v : {1, 2, 3, 6}) layouts.push_back(ViewLayout::uniform(v, 27, 27));
+  for (Index v : {1, 4, 6}) layouts.push_back(ViewLayout::uniform(v, 9, 9));
+  for (Index v : {1, 3, 5}) layouts.push_back(ViewLayout::uniform(v, 5, 17));
+  for (Grid g : {Grid{1, 1}, Grid{1, 33}, Grid{13, 1}, Grid{2, 3}, Grid{8, 8}, Grid{15, 16},
+                 Grid{16, 17}, Grid{11, 31}, Grid{4, 32}, Grid{7, 24}})
+    layouts.push_back(ViewLayout::uniform(2, g.rows, g.cols));
+  layouts.push_back(ViewLayout::uniform(7, 6, 11));  // a second pass of one view
+  layouts.push_back(ViewLayout({{5, 7}, {27, 27}, {1, 13}, {5, 7}, {16, 16}, {5, 7}}));
+  for (const ViewLayout& layout : layouts) {
+    SCOPED_TRACE(::testing::Message() << layout.num_views() << " views, first grid "
+                                      << layout.grid(0).rows << "x" << layout.grid(0).cols);
+    const std::size_t n = std::size_t(layout.num_tokens());
+    std::vector<float> sf(n);
+    for (std::size_t i = 0; i < n; ++i)  // scores with ties and zeros, as S_intra has
+      sf[i] = i % 5 == 0 ? float(rng() % 4) * 0.25f : float(rng() >> 40) * 0x1.0p-24f;
+    const std::vector<double> sd(sf.begin(), sf.end());
+    const std::vector<double> want_d = double_saw_oracle(layout, sd, eps);
+    std::vector<Index> all(n);
+    for (std::size_t i = 0; i < n; ++i) all[i] = Index(n - 1 - i);
+    for (const KernelSet& isa : supported()) {
+      SCOPED_TRACE(isa.name);
+      ForcedSet forced(isa);
+      const SpatialWeighting saw(layout, {true, eps, Normalization::none});
+      std::vector<double> r(n), exact(n);
+      saw.apply(sd.data(), r.data());
+      saw.exact_weights(sd.data(), all.data(), Index(n), exact.data());
+      for (std::size_t i = 0; i < n; ++i) {
+        ASSERT_EQ(bits(r[i]), bits(want_d[i])) << "double, token " << i;
+        ASSERT_EQ(bits(exact[i]), bits(want_d[n - 1 - i])) << "exact, token " << n - 1 - i;
+      }
+      const std::vector<float> want_f =
+          float_saw_oracle(layout, sf, eps, isa.isa, detail::kernels().lanes_float);
+      std::vector<float> rf(n, -1.0f);
+      saw.weigh_float(sf.data(), rf.data());
+      for (std::size_t i = 0; i < n; ++i)
+        ASSERT_EQ(bits(rf[i]), bits(want_f[i])) << "float, token " << i << ": " << rf[i]
+                                                << " against " << want_f[i];
+    }
+  }
+}
+
+// The whole selection at the deployed shapes (pi0: 3 views of 16x16; RDT: 3 and 6 views
+// of 27x27) and an odd mixed layout, every set, against the naive SPEC implementation
+// (oracle.hpp: its own double sums, minmax normalisation, full stable sorts).
+TEST(Dispatch, SelectionKeepsTheSpecIndicesAtTheDeployedShapesOnEverySet) {
+  BFA_PLAIN_RUN_ONLY();
+  std::mt19937_64 rng(2602);
+  const std::vector<ViewLayout> layouts = {
+      ViewLayout::uniform(3, 16, 16), ViewLayout::uniform(3, 27, 27),
+      ViewLayout::uniform(6, 27, 27), ViewLayout({{5, 7}, {9, 9}, {1, 13}, {5, 7}, {16, 17}})};
+  for (const ViewLayout& layout : layouts) {
+    SCOPED_TRACE(::testing::Message() << layout.num_views() << " views");
+    const std::size_t n = std::size_t(layout.num_tokens());
+    std::vector<float> intra(n), inter(std::size_t(layout.num_views()));
+    for (float& x : intra) x = float(rng() >> 40) * 0x1.0p-24f;
+    for (float& x : inter) x = 0.2f + float(rng() % 64) / 100.0f;
+    const SelectionOptions o;
+    const auto want = oracle::select(layout, std::vector<double>(intra.begin(), intra.end()),
+                                     std::vector<double>(inter.begin(), inter.end()),
+                                     default_alpha(layout.num_views()), o.beta, true, o.saw.eps,
+                                     to_string(o.saw.normalization));
+    for (const KernelSet& isa : supported()) {
+      SCOPED_TRACE(isa.name);
+      ForcedSet forced(isa);
+      Selector<float> sel(layout, o);
+      const Selection got = sel.select(intra.data(), inter.data());
+      ASSERT_EQ(got.kept, want.kept);
+      ASSERT_EQ(got.kept_per_view, want.kept_per_view);
+    }
+  }
+}
+
+// Pruner<float> end to end in each head precision (fp32, and bf16 and int8 forced: the
+// reduced-precision kernels of each set; rdt6 in int8 only), prune and prune_batch:
+// every set gives the baseline set's rows and kept indices bit for bit (the heads' GEMMs
+// are the same code on every set, GELU and the int8 sums give the same bits, the
+// selection the same indices).
+TEST(Dispatch, PrunerGivesTheBaselineRowsOnEverySetInEveryPrecision) {
+  BFA_PLAIN_RUN_ONLY();
+  std::mt19937_64 rng(1402);
+  const Index D = 44, B = 2;  // D: no multiple of the int8 depth step or of any lane count
+  const std::vector<ViewLayout> layouts = {ViewLayout::uniform(3, 16, 16),
+                                           ViewLayout::uniform(6, 27, 27),
+                                           ViewLayout({{5, 7}, {9, 9}, {1, 13}})};
+  for (const ViewLayout& layout : layouts) {
+    const Index N = layout.num_tokens();
+    const auto heads = Heads<float>::random(D, layout.num_views(), D, {24}, {10},
+                                            Activation::gelu, rng());
+    const RowMatrixXf t = RowMatrixXf::Random(B * N, D);
+    for (HeadPrecision precision :
+         {HeadPrecision::fp32, HeadPrecision::bf16, HeadPrecision::int8}) {
+      if (N > 2000 && precision != HeadPrecision::int8) continue;  // rdt6: int8 only
+      SCOPED_TRACE(::testing::Message() << layout.num_views() << " views, "
+                                        << to_string(precision));
+      PrunerOptions opt;
+      opt.head_precision = precision;
+      opt.force_head_precision = true;
+      opt.max_batch = B;
+      const auto run = [&](std::vector<std::vector<Index>>& kept, RowMatrixXf& single,
+                           RowMatrixXf& batch) {
+        Pruner<float> pruner(heads, layout, opt);
+        const Index K = pruner.output_size();
+        single.resize(B * K, D);
+        batch.resize(B * K, D);
+        kept.clear();
+        for (Index b = 0; b < B; ++b) {
+          RowMatrixXf o(K, D);
+          kept.push_back(
+              pruner.prune(TokenMap<float>(t.row(b * N).data(), N, D), mutable_token_map(o))
+                  .kept);
+          single.middleRows(b * K, K) = o;
+        }
+        pruner.prune_batch(B, token_map(t), mutable_token_map(batch));
+        for (Index b = 0; b < B; ++b) EXPECT_EQ(pruner.selection(b).kept, kept[std::size_t(b)]);
+      };
+      std::vector<std::vector<Index>> want_kept, got_kept;
+      RowMatrixXf want_single, want_batch, got_single, got_batch;
+      {
+        ForcedSet forced(kBaseline);
+        run(want_kept, want_single, want_batch);
+      }
+      ASSERT_EQ(want_single, want_batch);
+      for (const KernelSet& isa : supported()) {
+        SCOPED_TRACE(isa.name);
+        ForcedSet forced(isa);
+        run(got_kept, got_single, got_batch);
+        ASSERT_EQ(got_kept, want_kept);
+        ASSERT_TRUE(got_single == want_single);
+        ASSERT_TRUE(got_batch == want_batch);
+      }
+    }
+  }
+}
+
 TEST(Dispatch, KthLargestIsTheSameOnEverySet) {
   std::mt19937_64 rng(7);
-  for (Isa isa : supported()) {
-    SCOPED_TRACE(to_string(isa));
-    ForcedIsa forced(isa);
+  for (const KernelSet& isa : supported()) {
+    SCOPED_TRACE(isa.name);
+    ForcedSet forced(isa);
     for (int trial = 0; trial < 50; ++trial) {
       const Index n = 65 + Index(rng() % 3000);
       std::vector<double> keys(static_cast<std::size_t>(n));
@@ -154,7 +433,7 @@ TEST(Dispatch, GeluIsTheSameOnEverySetAndCloseToTheDefinition) {
   x[6] = -0.0f;
   std::vector<float> want = x;
   {
-    ForcedIsa forced(Isa::baseline);
+    ForcedSet forced(kBaseline);
     detail::kernels().gelu_float(want.data(), Index(want.size()));
   }
   for (std::size_t i = 0; i < x.size(); ++i) {
@@ -163,9 +442,9 @@ TEST(Dispatch, GeluIsTheSameOnEverySetAndCloseToTheDefinition) {
                 2e-6 * (1.0 + std::abs(d)))
         << "x " << x[i];
   }
-  for (Isa isa : supported()) {
-    SCOPED_TRACE(to_string(isa));
-    ForcedIsa forced(isa);
+  for (const KernelSet& isa : supported()) {
+    SCOPED_TRACE(isa.name);
+    ForcedSet forced(isa);
     for (std::size_t n : {std::size_t(1), std::size_t(15), std::size_t(16), x.size()}) {
       std::vector<float> got(x.begin(), x.begin() + std::ptrdiff_t(n));
       detail::kernels().gelu_float(got.data(), Index(n));
@@ -177,16 +456,6 @@ TEST(Dispatch, GeluIsTheSameOnEverySetAndCloseToTheDefinition) {
 // The selection's linear passes (dispatch.hpp), each against its plain loop: lengths with
 // and without vector tails, keys with many ties, NaN and ±inf where the pass allows them;
 // outputs sized exactly as the contract says (so that ASan sees any write past them).
-std::uint64_t bits(double x) {
-  std::uint64_t b;
-  std::memcpy(&b, &x, sizeof b);
-  return b;
-}
-std::uint32_t bits(float x) {
-  std::uint32_t b;
-  std::memcpy(&b, &x, sizeof b);
-  return b;
-}
 
 // Keys drawn from `distinct` values (many ties when small), or continuous for 0.
 std::vector<double> tied_keys(std::mt19937_64& rng, Index n, int distinct) {
@@ -202,9 +471,9 @@ const std::vector<Index> kLengths = {0, 1, 2, 3, 4, 5, 7, 8, 9, 15, 16, 17, 63, 
 TEST(Dispatch, RankingPassesAreThePlainLoopsOnEverySet) {
   std::mt19937_64 rng(31);
   const double inf = std::numeric_limits<double>::infinity();
-  for (Isa isa : supported()) {
-    SCOPED_TRACE(to_string(isa));
-    ForcedIsa forced(isa);
+  for (const KernelSet& isa : supported()) {
+    SCOPED_TRACE(isa.name);
+    ForcedSet forced(isa);
     const detail::Kernels& k = detail::kernels();
     for (Index n : kLengths)
       for (int distinct : {0, 3, 9}) {
@@ -289,9 +558,9 @@ TEST(Dispatch, RankingPassesAreThePlainLoopsOnEverySet) {
 }
 
 TEST(Dispatch, RankingPassesOnHandWorkedCases) {
-  for (Isa isa : supported()) {
-    SCOPED_TRACE(to_string(isa));
-    ForcedIsa forced(isa);
+  for (const KernelSet& isa : supported()) {
+    SCOPED_TRACE(isa.name);
+    ForcedSet forced(isa);
     const detail::Kernels& k = detail::kernels();
     // Ties at the threshold: the first two equal keys win, after every greater one.
     const std::vector<double> key = {3, 1, 3, 2, 3, 4, 3, 0, 3};
@@ -332,9 +601,9 @@ TEST(Dispatch, RankingPassesOnHandWorkedCases) {
 TEST(Dispatch, ConversionPassesAreThePlainLoopsOnEverySet) {
   std::mt19937_64 rng(37);
   std::uniform_real_distribution<double> wide(-3.0, 3.0);
-  for (Isa isa : supported()) {
-    SCOPED_TRACE(to_string(isa));
-    ForcedIsa forced(isa);
+  for (const KernelSet& isa : supported()) {
+    SCOPED_TRACE(isa.name);
+    ForcedSet forced(isa);
     const detail::Kernels& k = detail::kernels();
     for (Index n : kLengths) {
       SCOPED_TRACE(::testing::Message() << "n " << n);
@@ -414,13 +683,13 @@ TEST(Dispatch, TiedScoresKeepTheSameIndicesOnEverySet) {
                                              default_alpha(layout.num_views()), without.beta, false);
       std::vector<Index> want_saw;
       {
-        ForcedIsa forced(Isa::baseline);
+        ForcedSet forced(kBaseline);
         Selector<double> ref(layout, with_saw);
         want_saw = ref.select(intra_d.data(), inter_d.data()).kept;
       }
-      for (Isa isa : supported()) {
-        SCOPED_TRACE(to_string(isa));
-        ForcedIsa forced(isa);
+      for (const KernelSet& isa : supported()) {
+        SCOPED_TRACE(isa.name);
+        ForcedSet forced(isa);
         Selector<float> plain(layout, without), refined(layout, with_saw);
         const Selection got = plain.select(intra.data(), inter.data());
         ASSERT_EQ(got.kept, want_plain.kept);
@@ -433,10 +702,24 @@ TEST(Dispatch, TiedScoresKeepTheSameIndicesOnEverySet) {
 }
 
 TEST(Dispatch, TheForcedSetIsTheActiveOneAndUnknownSetsAreRefused) {
-  for (Isa isa : supported()) {
-    ForcedIsa forced(isa);
-    EXPECT_EQ(active_isa(), isa);
-    EXPECT_EQ(detail::kernels().isa, isa);
+  const detail::Kernels* const before = &detail::kernels();
+  const detail::QuantKernels* const before_quant = &detail::quant_kernels();
+  for (const KernelSet& isa : supported()) {
+    SCOPED_TRACE(isa.name);
+    {
+      ForcedSet forced(isa);
+      EXPECT_EQ(active_isa(), isa.isa);
+      EXPECT_EQ(detail::kernels().isa, isa.isa);
+      EXPECT_EQ(detail::quant_kernels().isa, isa.isa);
+      if (isa.kernels != nullptr) {  // an emulated set: its own tables, both of them
+        EXPECT_EQ(&detail::kernels(), isa.kernels);
+        EXPECT_EQ(&detail::quant_kernels(), isa.quant);
+      } else {
+        EXPECT_EQ(detail::used_quant_kernels(), nullptr);
+      }
+    }
+    EXPECT_EQ(&detail::kernels(), before);  // and the ones before are back
+    EXPECT_EQ(&detail::quant_kernels(), before_quant);
   }
   EXPECT_TRUE(isa_supported(Isa::baseline));
   if (!isa_supported(Isa::avx512)) {
@@ -444,7 +727,14 @@ TEST(Dispatch, TheForcedSetIsTheActiveOneAndUnknownSetsAreRefused) {
   }
   EXPECT_STREQ(to_string(Isa::avx2), "avx2");
   const char* env = std::getenv("BFA_ISA");
-  if (env == nullptr || *env == '\0') {  // empty: unset, as the library reads it
+  if (const char* emulated = testing::emulated_set_requested()) {  // the whole run emulated
+    const std::vector<KernelSet> sets = testing::emulated_kernel_sets();
+    ASSERT_FALSE(sets.empty());
+    EXPECT_STREQ(emulated, sets[0].name);
+    EXPECT_EQ(&detail::kernels(), sets[0].kernels);
+    EXPECT_EQ(&detail::quant_kernels(), sets[0].quant);
+    EXPECT_EQ(active_isa(), Isa::avx512);
+  } else if (env == nullptr || *env == '\0') {  // empty: unset, as the library reads it
     EXPECT_EQ(active_isa(), detected_isa());
   } else {
     EXPECT_STREQ(to_string(active_isa()), env);

@@ -11,12 +11,7 @@
 // an anonymous namespace inside an ISA-named one. tests/CMakeLists.txt checks each object
 // for weak (shared) definitions.
 #include "bfa/detail/dispatch.hpp"
-
-#if defined(__AVX2__) || defined(__AVX512F__) || defined(__FMA__)
-#include <immintrin.h>
-#else
-#include <emmintrin.h>
-#endif
+#include "kernel_isa.hpp"  // BFA_KERNEL_AVX512 and the intrinsics (native or emulated)
 
 namespace bfa::kernels::BFA_KERNEL_ISA {
 namespace {
@@ -68,7 +63,7 @@ inline VD madd(VD b, VD k, VD acc) {
   return acc + b * k;
 }
 inline VF madd(VF b, VF k, VF acc) {
-#if defined(__AVX512F__)
+#if BFA_KERNEL_AVX512
   return (VF)_mm512_fmadd_ps((__m512)b, (__m512)k, (__m512)acc);
 #elif defined(__FMA__)
   return (VF)_mm256_fmadd_ps((__m256)b, (__m256)k, (__m256)acc);
@@ -79,10 +74,25 @@ inline VF madd(VF b, VF k, VF acc) {
 
 // Keeps the loaded packet in a register for all views: left alone, GCC folds the load
 // into every multiply-add that uses it, more loads than the ports sustain (3 views of
-// 27x27 in double: 48 us against 37 us). Emits nothing.
+// 27x27 in double: 48 us against 37 us). Emits nothing. A scheduling hint only: emulated
+// (kernel_isa.hpp) a 64-byte packet fits no register, and the hint is left out.
 template <class V>
-inline void keep_in_register(V& k) {
+inline void keep_in_register([[maybe_unused]] V& k) {
+#if !BFA_KERNEL_EMULATED
   __asm__("" : "+v"(k));
+#endif
+}
+
+// One kernel packet of the window table: an aligned load (the table's packets are
+// 64-byte aligned, detail::SawTable). Emulated, the 64-byte load is made of two 32-byte
+// ones that would not fault on a packet aligned to 32 bytes only, so the alignment the
+// AVX-512 load needs is checked here instead (the emulated tests' only addition).
+template <class V, class T>
+inline V load_packet(const T* p) {
+#if BFA_KERNEL_EMULATED
+  if (reinterpret_cast<__UINTPTR_TYPE__>(p) % sizeof(V) != 0) __builtin_abort();
+#endif
+  return *reinterpret_cast<const V*>(p);
 }
 
 template <class T>
@@ -126,7 +136,7 @@ void weigh_run(const SawTable<T>& t, const T* const* src, T* const* dst, KIndex 
       for (int v = 0; v < VS; ++v) b[v] = splat(src[v][i]);
 #pragma GCC unroll 8
       for (int j = 0; j < NT; ++j) {
-        V k = *reinterpret_cast<const V*>(base[j] - step);
+        V k = load_packet<V>(base[j] - step);
         keep_in_register(k);
 #pragma GCC unroll 8
         for (int v = 0; v < VS; ++v) acc[j][v] = madd(b[v], k, acc[j][v]);
@@ -259,7 +269,7 @@ void weigh_paired_run(const SawTable<float>& t, const float* const* src, const f
       for (int v = 0; v < VS; ++v) b[v] = splat(p[v][cs]);
 #pragma GCC unroll 8
       for (int j = 0; j < NT; ++j) {
-        V k = *reinterpret_cast<const V*>(base[j] + step);
+        V k = load_packet<V>(base[j] + step);
         keep_in_register(k);
 #pragma GCC unroll 8
         for (int v = 0; v < VS; ++v) acc[j][v] = madd(b[v], k, acc[j][v]);
@@ -453,7 +463,7 @@ bool kth_rounds([[maybe_unused]] double** pa, [[maybe_unused]] double** pb,
                 [[maybe_unused]] double** pc, [[maybe_unused]] KIndex* pn,
                 [[maybe_unused]] KIndex* pk, [[maybe_unused]] KIndex rounds,
                 [[maybe_unused]] double* result) {
-#if defined(__AVX512F__)
+#if BFA_KERNEL_AVX512
   double *a = *pa, *b = *pb, *c = *pc;
   KIndex n = *pn, k = *pk;
   bool found = false;
