@@ -103,15 +103,18 @@ void prune_over_floor(benchmark::State& state, const Shape& shape) {
 void prune_precisions(benchmark::State& state, const Shape& shape) {
   const ViewLayout layout = shape.layout();
   const Index N = layout.num_tokens(), D = shape.dim;
-  constexpr int kModes = 4;
+  constexpr int kModes = 5;
   const HeadPrecision modes[kModes] = {HeadPrecision::fp32, HeadPrecision::bf16,
-                                       HeadPrecision::int8, HeadPrecision::bf16};
-  const char* names[kModes] = {"fp32", "bf16", "int8", "bf16_forced"};
+                                       HeadPrecision::int8, HeadPrecision::bf16,
+                                       HeadPrecision::int8};
+  // int8_r0: int8 without the fp32 re-scoring of the cut tokens (rescore_fraction 0)
+  const char* names[kModes] = {"fp32", "bf16", "int8", "bf16_forced", "int8_r0"};
   std::vector<Pruner<float>> pruners;
   for (int i = 0; i < kModes; ++i) {
     PrunerOptions o{shape.selection(), 1, 1};
     o.head_precision = modes[i];
     o.force_head_precision = i == 3;
+    if (i == 4) o.rescore_fraction = 0.0;
     pruners.emplace_back(shape.heads(), layout, o);
   }
   state.SetLabel(std::string("bf16 runs ") + to_string(pruners[1].head_precision()) +
@@ -146,14 +149,61 @@ void prune_precisions(benchmark::State& state, const Shape& shape) {
     if (i > 0) state.counters[std::string("fp32/") + names[i]] = median(r[i]);
   }
   state.counters["K"] = double(pruners[0].output_size());
+  state.counters["rescore_fraction"] = pruners[2].options().rescore_fraction;
 }
 
-// One precision on its own (CallTimer's counters, as prune/<shape>).
-void prune_in(benchmark::State& state, const Shape& shape, HeadPrecision p) {
+// What the fp32 re-scoring of the cut tokens costs (PrunerOptions::rescore_fraction): int8
+// prunes (forced, so that it runs on every kernel set) with fraction 0 and `fraction`,
+// timed in pairs as prune_precisions does. `r0/r` is the median of the per-pair ratios:
+// below 1 by the share the re-scoring adds.
+void prune_rescore(benchmark::State& state, const Shape& shape, double fraction) {
+  const ViewLayout layout = shape.layout();
+  std::vector<Pruner<float>> pruners;
+  for (double f : {0.0, fraction}) {
+    PrunerOptions o{shape.selection(), 1, 1};
+    o.head_precision = HeadPrecision::int8;
+    o.force_head_precision = true;
+    o.rescore_fraction = f;
+    pruners.emplace_back(shape.heads(), layout, o);
+  }
+  const RowMatrixXf& x = cached_tokens(layout.num_tokens(), shape.dim);
+  RowMatrixXf out(pruners[0].output_size(), shape.dim);
+  std::vector<double> t[2], ratio;
+  const auto n = std::size_t(std::min<benchmark::IterationCount>(state.max_iterations, 1 << 20));
+  t[0].reserve(n), t[1].reserve(n), ratio.reserve(n);
+  for (auto& p : pruners) p.prune(token_map(x), mutable_token_map(out));  // warm, untimed
+  for (auto _ : state) {
+    double dt[2];
+    for (int i = 0; i < 2; ++i) {
+      const double t0 = thread_seconds();
+      const Selection& s = pruners[std::size_t(i)].prune(token_map(x), mutable_token_map(out));
+      benchmark::DoNotOptimize(&s);
+      benchmark::ClobberMemory();
+      dt[i] = thread_seconds() - t0;
+    }
+    state.SetIterationTime(dt[0] + dt[1]);
+    if (t[0].size() < t[0].capacity())
+      t[0].push_back(dt[0]), t[1].push_back(dt[1]), ratio.push_back(dt[0] / dt[1]);
+  }
+  const auto median = [](std::vector<double>& v) {
+    std::nth_element(v.begin(), v.begin() + std::ptrdiff_t(v.size() / 2), v.end());
+    return v[v.size() / 2];
+  };
+  if (ratio.empty()) return;
+  state.counters["r0_cpu_p50_us"] = median(t[0]) * 1e6;
+  state.counters["r_cpu_p50_us"] = median(t[1]) * 1e6;
+  state.counters["r0/r"] = median(ratio);
+}
+
+// One precision on its own (CallTimer's counters, as prune/<shape>), with the default
+// rescore_fraction or with `rescore` (prune_<precision>_r0: 0, the reduced precision alone).
+void prune_in(benchmark::State& state, const Shape& shape, HeadPrecision p,
+              double rescore = PrunerOptions{}.rescore_fraction) {
   const ViewLayout layout = shape.layout();
   PrunerOptions o{shape.selection(), 1, 1};
   o.head_precision = p;
   o.force_head_precision = true;  // the precision's own arithmetic, even where it is slower
+  o.rescore_fraction = rescore;
   Pruner<float> pruner(shape.heads(), layout, o);
   const RowMatrixXf& x = cached_tokens(layout.num_tokens(), shape.dim);
   RowMatrixXf out(pruner.output_size(), shape.dim);
@@ -172,9 +222,15 @@ const bool registered = [] {
     add("gather/" + s.name, [s](benchmark::State& st) { gather_kept(st, s); });
     add("prune_over_floor/" + s.name, [s](benchmark::State& st) { prune_over_floor(st, s); });
     add("prune_precisions/" + s.name, [s](benchmark::State& st) { prune_precisions(st, s); });
-    for (HeadPrecision p : {HeadPrecision::bf16, HeadPrecision::int8})
+    for (const char* f : {"0", "0.0025", "0.005", "0.01", "0.02"})  // 0: the pairing alone
+      add("prune_rescore/" + s.name + "/fraction:" + f,
+          [s, f](benchmark::State& st) { prune_rescore(st, s, std::atof(f)); });
+    for (HeadPrecision p : {HeadPrecision::bf16, HeadPrecision::int8}) {
       add("prune_" + std::string(to_string(p)) + "/" + s.name,
           [s, p](benchmark::State& st) { prune_in(st, s, p); });
+      add("prune_" + std::string(to_string(p)) + "_r0/" + s.name,
+          [s, p](benchmark::State& st) { prune_in(st, s, p, 0.0); });
+    }
   }
   for (const Shape& s : vla_shapes())
     for (Index t : {1, 2})

@@ -5,8 +5,10 @@
 // is forced (PrunerOptions::force_head_precision): its own arithmetic, not the fp32 a
 // CPU without fast instructions for it falls back to.
 //
-//   bfa_precision_accuracy [observations (default 20)] [--no-demo]
+//   bfa_precision_accuracy [observations (default 20)] [--no-demo] [--rescore=0,0.005,0.01]
 //
+// --rescore: the PrunerOptions::rescore_fraction values to run each reduced precision
+// with (default: 0 and the default); 0 is the reduced precision alone.
 // Prints Markdown tables. Deterministic: the same numbers on every run and kernel set.
 #include <cmath>
 #include <cstdio>
@@ -40,28 +42,36 @@ struct Stats {
   Index scores = 0;
 };
 
-void kept_tokens(int observations) {
+void kept_tokens(int observations, const std::vector<double>& fractions) {
   std::printf(
-      "| shape | K | precision | kept tokens differing from fp32, mean [max] | S_intra "
-      "max abs error | S_intra mean abs error | refined score max abs error | S_inter max "
-      "abs error |\n|---|---:|---|---:|---:|---:|---:|---:|\n");
+      "| shape | K | precision | rescore fraction | kept tokens differing from fp32, mean [max] | "
+      "S_intra max abs error | S_intra mean abs error | refined score max abs error | S_inter "
+      "max abs error |\n|---|---:|---|---:|---:|---:|---:|---:|---:|\n");
   for (const Shape& shape : vla_shapes()) {
     const ViewLayout layout = shape.layout();
     const Index N = layout.num_tokens();
     const auto heads = shape.heads();
+    struct Mode {
+      HeadPrecision precision;
+      double fraction;
+    };
+    std::vector<Mode> modes{{HeadPrecision::fp32, 0}};
+    for (HeadPrecision p : {HeadPrecision::bf16, HeadPrecision::int8})
+      for (double f : fractions) modes.push_back({p, f});
     std::vector<Pruner<float>> pruners;
-    for (HeadPrecision p : {HeadPrecision::fp32, HeadPrecision::bf16, HeadPrecision::int8}) {
+    for (const Mode& m : modes) {
       PrunerOptions o{shape.selection(), 1, 1};
-      o.head_precision = p;
+      o.head_precision = m.precision;
       o.force_head_precision = true;  // the precision's own answers, not the fallback
+      o.rescore_fraction = m.fraction;
       pruners.emplace_back(heads, layout, o);
     }
-    Stats st[3];
+    std::vector<Stats> st(modes.size());
     for (int obs = 0; obs < observations; ++obs) {
       const RowMatrixXf x = random_tokens(N, shape.dim, 1000 + std::uint64_t(obs));
       const Selection ref = pruners[0].select(token_map(x));
-      for (int p = 1; p < 3; ++p) {
-        const Selection& s = pruners[std::size_t(p)].select(token_map(x));
+      for (std::size_t p = 1; p < modes.size(); ++p) {
+        const Selection& s = pruners[p].select(token_map(x));
         const double d = double(differing(ref.kept, s.kept));
         st[p].diff_sum += d;
         st[p].diff_max = std::max(st[p].diff_max, d);
@@ -79,34 +89,39 @@ void kept_tokens(int observations) {
               std::max(st[p].inter_max, std::abs(double(s.inter[v]) - double(ref.inter[v])));
       }
     }
-    for (int p = 1; p < 3; ++p)
-      std::printf("| %s | %ld | %s | %.2f [%.0f] | %.2e | %.2e | %.2e | %.2e |\n",
+    for (std::size_t p = 1; p < modes.size(); ++p)
+      std::printf("| %s | %ld | %s | %g | %.2f [%.0f] | %.2e | %.2e | %.2e | %.2e |\n",
                   shape.name.c_str(), long(pruners[0].output_size()),
-                  to_string(p == 1 ? HeadPrecision::bf16 : HeadPrecision::int8),
+                  to_string(modes[p].precision), modes[p].fraction,
                   st[p].diff_sum / observations, st[p].diff_max, st[p].intra_max,
                   st[p].intra_sum / double(st[p].scores), st[p].refined_max, st[p].inter_max);
     std::fflush(stdout);
   }
 }
 
-void demo_recall() {
+void demo_recall(const std::vector<double>& fractions) {
   std::printf(
-      "\n| demo (held-out frames) | BFA++ recall | focused recall | camera share | recall "
-      "- fp32 |\n|---|---:|---:|---:|---:|\n");
+      "\n| demo (held-out frames) | rescore fraction | BFA++ recall | focused recall | camera share "
+      "| recall - fp32 |\n|---|---:|---:|---:|---:|---:|\n");
   double ref = 0;
-  for (HeadPrecision p : {HeadPrecision::fp32, HeadPrecision::bf16, HeadPrecision::int8}) {
-    QualityOptions o;
-    o.strategies = {"bfapp"};
-    o.timing_repeats = 1;
-    o.head_precision = p;
-    o.force_head_precision = true;
-    const QualityReport r = run_quality(o);
-    const QualityRow& row = r.rows.front();
-    if (p == HeadPrecision::fp32) ref = row.recall;
-    std::printf("| %s | %.4f | %.4f | %.4f | %+.4f |\n", to_string(p), row.recall,
-                row.focused_recall, row.camera_share, row.recall - ref);
-    std::fflush(stdout);
-  }
+  for (HeadPrecision p : {HeadPrecision::fp32, HeadPrecision::bf16, HeadPrecision::int8})
+    for (double f : fractions) {
+      if (p == HeadPrecision::fp32 && f != fractions.front()) continue;  // no effect on fp32
+      QualityOptions o;
+      o.strategies = {"bfapp"};
+      o.timing_repeats = 1;
+      o.head_precision = p;
+      o.force_head_precision = true;
+      o.rescore_fraction = f;
+      const QualityReport r = run_quality(o);
+      const QualityRow& row = r.rows.front();
+      if (p == HeadPrecision::fp32) ref = row.recall;
+      char fraction[32] = "-";
+      if (p != HeadPrecision::fp32) std::snprintf(fraction, sizeof fraction, "%g", f);
+      std::printf("| %s | %s | %.4f | %.4f | %.4f | %+.4f |\n", to_string(p), fraction, row.recall,
+                  row.focused_recall, row.camera_share, row.recall - ref);
+      std::fflush(stdout);
+    }
 }
 
 }  // namespace
@@ -115,9 +130,26 @@ void demo_recall() {
 int main(int argc, char** argv) {
   int observations = 20;
   bool demo = true;
+  std::vector<double> fractions{0.0, bfa::PrunerOptions{}.rescore_fraction};
   for (int i = 1; i < argc; ++i) {
     if (std::strcmp(argv[i], "--no-demo") == 0) {
       demo = false;
+    } else if (std::strncmp(argv[i], "--rescore=", 10) == 0) {
+      fractions.clear();
+      for (const char* p = argv[i] + 10; *p != '\0';) {
+        char* end = nullptr;
+        const double f = std::strtod(p, &end);
+        if (end == p || !(f >= 0.0 && f <= 1.0)) {
+          std::fprintf(stderr, "%s: each fraction must be in [0, 1]\n", argv[i]);
+          return 2;
+        }
+        fractions.push_back(f);
+        p = *end == ',' ? end + 1 : end;
+      }
+      if (fractions.empty()) {
+        std::fprintf(stderr, "--rescore= needs at least one fraction\n");
+        return 2;
+      }
     } else {
       observations = std::atoi(argv[i]);
       if (observations < 1) {
@@ -129,11 +161,12 @@ int main(int argc, char** argv) {
   std::printf(
       "kernel set: %s; %d seeded observations per shape (tokens uniform in [-1, 1), "
       "the benchmarks' heads); each precision forced (unforced, bf16 runs %s and int8 "
-      "runs %s here)\n\n",
+      "runs %s here); rescore: PrunerOptions::rescore_fraction (default %g)\n\n",
       bfa::to_string(bfa::active_isa()), observations,
       bfa::to_string(bfa::running_head_precision(bfa::HeadPrecision::bf16)),
-      bfa::to_string(bfa::running_head_precision(bfa::HeadPrecision::int8)));
-  bfa::bench::kept_tokens(observations);
-  if (demo) bfa::bench::demo_recall();
+      bfa::to_string(bfa::running_head_precision(bfa::HeadPrecision::int8)),
+      bfa::PrunerOptions{}.rescore_fraction);
+  bfa::bench::kept_tokens(observations, fractions);
+  if (demo) bfa::bench::demo_recall(fractions);
   return 0;
 }

@@ -248,6 +248,7 @@ QualityReport run_quality(const QualityOptions& o,
   popt.selection = o.selection;
   popt.head_precision = o.head_precision;
   popt.force_head_precision = o.force_head_precision;
+  popt.rescore_fraction = o.rescore_fraction;
   Pruner<float> pruner(rep.heads, layout, popt);
   rep.budget = pruner.output_size();
   std::vector<Selection> scores;

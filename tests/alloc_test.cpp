@@ -56,12 +56,16 @@ TEST(Allocations, ReducedPrecisionPruneDoesNotAllocate) {
   const auto heads = Heads<float>::random(D, 3, D, {256}, {64}, Activation::gelu, 3);
   RowMatrixXf tokens = RowMatrixXf::Random(B * layout.num_tokens(), D);
   RowMatrixX<Eigen::bfloat16> bf = tokens.topRows(layout.num_tokens()).cast<Eigen::bfloat16>();
-  for (HeadPrecision p : {HeadPrecision::bf16, HeadPrecision::int8}) {
+  // rescore_fraction 0.25: the cut tokens re-scored by the fp32 head (its rows' scratch
+  // sized at configuration) and a second selection; 0: the reduced precision alone.
+  for (HeadPrecision p : {HeadPrecision::bf16, HeadPrecision::int8})
+    for (double rescore : {0.0, 0.25}) {
     PrunerOptions o;
     o.max_batch = B;
     o.threads = 2;
     o.head_precision = p;
     o.force_head_precision = true;  // the reduced arithmetic on every set
+    o.rescore_fraction = rescore;
     Pruner<float> pruner(heads, layout, o);
     ASSERT_EQ(pruner.head_precision(), p);
     RowMatrixXf out(B * pruner.output_size(), D);
@@ -73,13 +77,13 @@ TEST(Allocations, ReducedPrecisionPruneDoesNotAllocate) {
                 for (int i = 0; i < 3; ++i) pruner.prune(one, one_out);
               }),
               0)
-        << to_string(p);
+        << to_string(p) << " rescore " << rescore;
     EXPECT_EQ(allocations_in([&] { pruner.prune(token_map(bf), mutable_token_map(bf_out)); }), 0)
-        << to_string(p);
+        << to_string(p) << " rescore " << rescore;
     EXPECT_EQ(
         allocations_in([&] { pruner.prune_batch(B, token_map(tokens), mutable_token_map(out)); }),
         0)
-        << to_string(p);
+        << to_string(p) << " rescore " << rescore;
   }
 }
 

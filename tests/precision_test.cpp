@@ -430,5 +430,215 @@ TEST(Precision, FallsBackToFp32WhereTheSetRunsItSlower) {
   }
 }
 
+// --- The fp32 re-scoring of the cut tokens (PrunerOptions::rescore_fraction) ---
+
+Index kept_differing(const std::vector<Index>& a, const std::vector<Index>& b) {
+  Index same = 0;
+  for (std::size_t i = 0, j = 0; i < a.size() && j < b.size();) {
+    if (a[i] == b[j]) {
+      ++same, ++i, ++j;
+    } else if (a[i] < b[j]) {
+      ++i;
+    } else {
+      ++j;
+    }
+  }
+  return Index(a.size()) - same;
+}
+
+Pruner<float> rescoring_pruner(const Heads<float>& heads, const ViewLayout& layout,
+                               HeadPrecision p, double fraction, Index batch = 1,
+                               Index threads = 1) {
+  PrunerOptions o;
+  o.head_precision = p;
+  o.force_head_precision = true;  // the reduced arithmetic on every set
+  o.rescore_fraction = fraction;
+  o.max_batch = batch;
+  o.threads = threads;
+  return Pruner<float>(heads, layout, o);
+}
+
+// The cut tokens of a hand-worked selection. Two views of 1x4, keep 3 of each (M = 6),
+// K = 3. Ŝ: view 0 [0.9, 0.1, 0.5, 0.7], view 1 [0.2, 0.8, 0.6, 0.4]; S_inter [1, 0.5].
+// Extremes: 0 and 1 in view 0, 5 and 4 in view 1. Survivors by F: 0 (0.9), 3 (0.7),
+// 2 (0.5), 5 (0.4), 6 (0.3), 7 (0.2). f = 0.1: r = ⌈0.6⌉ = 1, ranks K−1..K = 2 and 5.
+TEST(Rescore, ListsTheTokensNearTheCutByRank) {
+  const ViewLayout layout = ViewLayout::uniform(2, 1, 4);
+  BasicSelection<float> s;
+  s.refined = {0.9f, 0.1f, 0.5f, 0.7f, 0.2f, 0.8f, 0.6f, 0.4f};
+  s.inter = {1.0f, 0.5f};
+  const HierarchicalSelector global(layout, {0.25}, 0.5);
+  ASSERT_EQ(global.output_size(), 3);
+  EXPECT_EQ(detail::CutTokens::capacity(global, 0.1), 2 * 2 + 2 * 1);
+  EXPECT_EQ(detail::CutTokens::capacity(global, 0.0), 0);
+  detail::CutTokens cuts(global, 0.1);
+  Index n = cuts.collect(global, s);
+  EXPECT_EQ(std::vector<Index>(cuts.data(), cuts.data() + n), (std::vector<Index>{0, 1, 2, 4, 5}));
+  // f = 0.5: r = 3, ranks 0..5 (every survivor), with the extremes all 8, none twice.
+  detail::CutTokens wide(global, 0.5);
+  n = wide.collect(global, s);
+  EXPECT_EQ(std::vector<Index>(wide.data(), wide.data() + n),
+            (std::vector<Index>{0, 1, 2, 3, 4, 5, 6, 7}));
+  // β = 0 keeps every survivor: the local cuts decide, r = ⌈0.1·4⌉ = 1 per view, ranks
+  // keep−1..keep by Ŝ: 2 and 1 in view 0, 7 and 4 in view 1.
+  const HierarchicalSelector local(layout, {0.25}, 0.0);
+  ASSERT_EQ(local.output_size(), local.survivors());
+  EXPECT_EQ(detail::CutTokens::capacity(local, 0.1), 2 * (2 + 2));
+  detail::CutTokens at_local(local, 0.1);
+  n = at_local.collect(local, s);
+  EXPECT_EQ(std::vector<Index>(at_local.data(), at_local.data() + n),
+            (std::vector<Index>{0, 1, 2, 4, 5, 7}));
+  // Ties rank by index, as the selection's: view 1 all 0.5, the best is 4, the worst 7.
+  s.refined = {0.9f, 0.1f, 0.5f, 0.7f, 0.5f, 0.5f, 0.5f, 0.5f};
+  n = at_local.collect(local, s);
+  // view 0 as before {0, 1, 2}; view 1: extremes 4 and 7, ranks 2..3 are 6 and 7.
+  EXPECT_EQ(std::vector<Index>(at_local.data(), at_local.data() + n),
+            (std::vector<Index>{0, 1, 2, 4, 6, 7}));
+}
+
+// A constructed case: the seeded observations at 3 views of 8x8 (D = 256; M = 149
+// survivors, K = 75) are searched, in order, for the first where int8 alone keeps a
+// token that fp32 does not; there re-scoring the cut tokens (f = 0.2: 30 ranks on each
+// side) gives fp32's kept tokens back. Over the 10 observations a narrower band (f =
+// 0.05) mends some of the flips, and re-scoring every survivor (f = 1) all of them.
+// Deterministic: the same case and counts on every run and kernel set.
+TEST(Rescore, RestoresTheFp32AnswerWhereInt8AloneFlipsAToken) {
+  const ViewLayout layout = ViewLayout::uniform(3, 8, 8);
+  const Index D = 256;
+  const auto heads = Heads<float>::random(D, 3, D, {64}, {16}, Activation::gelu, 11);
+  Pruner<float> fp32(heads, layout);
+  Pruner<float> alone = rescoring_pruner(heads, layout, HeadPrecision::int8, 0.0);
+  Pruner<float> narrow = rescoring_pruner(heads, layout, HeadPrecision::int8, 0.05);
+  Pruner<float> band = rescoring_pruner(heads, layout, HeadPrecision::int8, 0.2);
+  Pruner<float> all = rescoring_pruner(heads, layout, HeadPrecision::int8, 1.0);
+  ASSERT_EQ(fp32.hierarchy().survivors(), 149);
+  std::mt19937_64 rng(5);
+  RowMatrixXf t(layout.num_tokens(), D);
+  int found = -1;
+  Index flips_alone = 0, flips_narrow = 0, flips_all = 0;
+  for (int obs = 0; obs < 10; ++obs) {
+    for (Index i = 0; i < t.size(); ++i) t.data()[i] = float(rng() >> 40) * 0x1.0p-24f * 2 - 1;
+    const std::vector<Index> ref = fp32.select(token_map(t)).kept;
+    const Index a = kept_differing(ref, alone.select(token_map(t)).kept);
+    flips_alone += a;
+    flips_narrow += kept_differing(ref, narrow.select(token_map(t)).kept);
+    flips_all += kept_differing(ref, all.select(token_map(t)).kept);
+    if (a > 0 && found < 0) {
+      found = obs;
+      EXPECT_EQ(band.select(token_map(t)).kept, ref) << "observation " << obs;
+    }
+  }
+  ASSERT_GE(found, 0) << "no observation where int8 alone flips a token";
+  EXPECT_LT(flips_narrow, flips_alone);
+  EXPECT_EQ(flips_all, 0);
+}
+
+// rescore_fraction = 0 is the reduced precision alone, bit for bit: the scores of the
+// int8 heads and the selection on them. A fraction re-scores a bounded few tokens: at
+// most capacity() scores change, and the others keep their bits.
+TEST(Rescore, ZeroIsTheReducedPrecisionAloneAndAFractionChangesFewScores) {
+  const ViewLayout layout = ViewLayout::uniform(2, 6, 6);
+  const Index D = 40;
+  const auto heads = Heads<float>::random(D, 2, D, {24}, {8}, Activation::gelu, 4);
+  std::mt19937_64 rng(8);
+  const std::vector<float> v = random_floats(rng, std::size_t(layout.num_tokens() * D), -1, 1);
+  const TokenMap<float> t(v.data(), layout.num_tokens(), D, D);
+  for (HeadPrecision p : {HeadPrecision::bf16, HeadPrecision::int8}) {
+    auto ws = heads.make_workspace(layout, p);
+    heads.score(layout, t.data(), D, static_cast<const float*>(nullptr), 0, ws);
+    Selector<float> selector(layout, SelectionOptions{});
+    const Selection want = selector.select(ws.intra().data(), ws.inter().data());
+    Pruner<float> alone = rescoring_pruner(heads, layout, p, 0.0);
+    const Selection got = alone.select(t);
+    EXPECT_EQ(got.kept, want.kept) << to_string(p);
+    EXPECT_EQ(got.intra, want.intra) << to_string(p);
+    EXPECT_EQ(got.refined, want.refined) << to_string(p);
+    EXPECT_EQ(got.inter, want.inter) << to_string(p);
+    const double f = 0.1;
+    Pruner<float> rescored = rescoring_pruner(heads, layout, p, f);
+    const Selection r = rescored.select(t);
+    EXPECT_EQ(r.inter, want.inter) << to_string(p);  // the inter head stays reduced
+    Index changed = 0;
+    for (std::size_t i = 0; i < r.intra.size(); ++i) changed += r.intra[i] != want.intra[i];
+    EXPECT_GT(changed, 0) << to_string(p);
+    EXPECT_LE(changed, detail::CutTokens::capacity(rescored.hierarchy(), f)) << to_string(p);
+  }
+}
+
+// fp32 heads have nothing to re-score: any fraction gives fp32's bits, and so does a
+// reduced precision that falls back to fp32 on this set.
+TEST(Rescore, HasNoEffectWhereTheHeadsRunInFp32) {
+  const ViewLayout layout = ViewLayout::uniform(2, 6, 6);
+  const Index D = 40;
+  const auto heads = Heads<float>::random(D, 2, D, {24}, {8}, Activation::gelu, 4);
+  std::mt19937_64 rng(9);
+  const std::vector<float> v = random_floats(rng, std::size_t(layout.num_tokens() * D), -1, 1);
+  const TokenMap<float> t(v.data(), layout.num_tokens(), D, D);
+  PrunerOptions o;
+  o.rescore_fraction = 0.0;
+  Pruner<float> ref(heads, layout, o);
+  const Selection want = ref.select(t);
+  o.rescore_fraction = 0.5;
+  Pruner<float> wide(heads, layout, o);
+  const Selection got = wide.select(t);
+  EXPECT_EQ(got.kept, want.kept);
+  EXPECT_EQ(got.intra, want.intra);
+  EXPECT_EQ(got.refined, want.refined);
+  o.head_precision = HeadPrecision::bf16;  // falls back on every set today
+  o.force_head_precision = false;
+  Pruner<float> asked(heads, layout, o);
+  if (asked.head_precision() == HeadPrecision::fp32) {
+    EXPECT_EQ(asked.select(t).intra, want.intra);
+  }
+  const auto dheads = Heads<double>::random(D, 2, D, {24}, {8}, Activation::gelu, 4);
+  PrunerOptions od;
+  od.rescore_fraction = 1.0;
+  EXPECT_NO_THROW(Pruner<double>(dheads, layout, od));
+}
+
+// The cut tokens depend on the observation alone: prune_batch on one or two threads
+// gives the selections of single calls, bit for bit.
+TEST(Rescore, SameOnEveryThreadCountAndBatch) {
+  const ViewLayout layout = ViewLayout::uniform(3, 6, 6);
+  const Index D = 64, B = 4;
+  const auto heads = Heads<float>::random(D, 3, D, {32}, {8}, Activation::gelu, 6);
+  std::mt19937_64 rng(12);
+  const std::vector<float> v =
+      random_floats(rng, std::size_t(B * layout.num_tokens() * D), -1, 1);
+  const TokenMap<float> all(v.data(), B * layout.num_tokens(), D, D);
+  Pruner<float> single = rescoring_pruner(heads, layout, HeadPrecision::int8, 0.1);
+  std::vector<Selection> want;
+  for (Index b = 0; b < B; ++b)
+    want.push_back(single.select(TokenMap<float>(v.data() + b * layout.num_tokens() * D,
+                                                 layout.num_tokens(), D, D)));
+  for (Index threads : {1, 2}) {
+    Pruner<float> batch = rescoring_pruner(heads, layout, HeadPrecision::int8, 0.1, B, threads);
+    RowMatrixXf out(B * batch.output_size(), D);
+    batch.prune_batch(B, all, mutable_token_map(out));
+    for (Index b = 0; b < B; ++b) {
+      EXPECT_EQ(batch.selection(b).kept, want[std::size_t(b)].kept) << threads << " " << b;
+      EXPECT_EQ(batch.selection(b).intra, want[std::size_t(b)].intra) << threads << " " << b;
+    }
+  }
+}
+
+TEST(Rescore, RejectsAFractionOutsideZeroToOne) {
+  const ViewLayout layout = ViewLayout::uniform(2, 3, 3);
+  const auto heads = Heads<float>::random(8, 2, 8, {4}, {4}, Activation::gelu, 1);
+  for (double f : {-0.01, 1.5, std::nan("")}) {
+    PrunerOptions o;
+    o.rescore_fraction = f;
+    try {
+      Pruner<float> p(heads, layout, o);
+      FAIL() << "accepted rescore_fraction=" << f;
+    } catch (const InvalidArgument& e) {
+      const std::string m = e.what();
+      EXPECT_NE(m.find("rescore_fraction="), std::string::npos) << m;
+      EXPECT_NE(m.find("outside [0, 1]"), std::string::npos) << m;
+    }
+  }
+  EXPECT_THROW(heads.make_workspace(layout, HeadPrecision::int8, -1), InvalidArgument);
+}
+
 }  // namespace
 }  // namespace bfa

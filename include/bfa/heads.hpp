@@ -141,10 +141,16 @@ struct Heads {
     const VectorX<Scalar>& inter() const noexcept { return inter_; }
     /// The heads' GEMM arithmetic (make_workspace's `precision`).
     HeadPrecision precision() const noexcept { return intra_ws_.precision(); }
+    /// The most token rows one `rescore_intra` takes (make_workspace's `rescore_rows`; 0
+    /// where the precision is fp32, which has nothing to re-score).
+    Index rescore_rows() const noexcept { return rescore_x_.rows(); }
 
    private:
     friend struct Heads;
     typename Mlp<Scalar>::Workspace intra_ws_, inter_ws_;
+    typename Mlp<Scalar>::Workspace rescore_ws_;  // the intra head in fp32, rescore_rows rows
+    RowMatrixX<Scalar> rescore_x_;                // the re-scored token rows, as Scalar
+    VectorX<Scalar> rescore_y_;                   // their logits, then S_intra
     RowMatrixX<Scalar> converted_;   // one chunk of rows x D, for token types other than Scalar
     RowMatrixX<Scalar> summary_;     // V x D_c, read as one row of V·D_c
     VectorX<Scalar> intra_, inter_;  // the logits, then their sigmoid in place
@@ -153,13 +159,24 @@ struct Heads {
   /// Allocates the scratch for scoring observations of `layout`.
   /// @param precision  the arithmetic of both heads' GEMMs (precision.hpp; bf16 and int8
   ///                   need Scalar = float and hold converted weights in the workspace)
-  Workspace make_workspace(const ViewLayout& layout,
-                           HeadPrecision precision = HeadPrecision::fp32) const {
+  /// @param rescore_rows  with a reduced `precision`: room for `rescore_intra` to re-score
+  ///                   that many token rows with the fp32 intra head (the Mlp's own
+  ///                   weights); 0 (default): none. Ignored for fp32.
+  Workspace make_workspace(const ViewLayout& layout, HeadPrecision precision = HeadPrecision::fp32,
+                           Index rescore_rows = 0) const {
     const Index N = layout.num_tokens(), V = layout.num_views();
     const Index chunk = std::min(N, detail::kHeadChunkRows);
+    BFA_CHECK(rescore_rows >= 0, "rescore_rows=", rescore_rows, " must be >= 0");
+    if (precision == HeadPrecision::fp32) rescore_rows = 0;
+    rescore_rows = std::min(rescore_rows, N);
     Workspace ws;
     ws.intra_ws_ = intra.make_workspace(chunk, precision);
     ws.inter_ws_ = inter.make_workspace(1, precision);
+    if (rescore_rows > 0) {
+      ws.rescore_ws_ = intra.make_workspace(rescore_rows, HeadPrecision::fp32);
+      ws.rescore_x_.resize(rescore_rows, token_dim());
+      ws.rescore_y_.resize(rescore_rows);
+    }
     ws.converted_.resize(chunk, token_dim());
     ws.summary_.resize(V, summary_dim());
     ws.intra_.resize(N);
@@ -186,6 +203,28 @@ struct Heads {
   template <class T>
   void score(const ViewLayout& layout, const T* tokens, Index stride, const T* cls,
              Index cls_stride, Workspace& ws) const noexcept;
+
+  /// Replaces ws.intra()[rows[j]] by S_intra of token row rows[j] under the fp32 intra
+  /// head, for j < count (count <= ws.rescore_rows()): after a reduced-precision `score`,
+  /// the scores that decide a cut, in the reference arithmetic (PrunerOptions::
+  /// rescore_fraction). The rows are gathered (converted to Scalar) into the workspace
+  /// and run through the fp32 head as one block; the values agree with `score`'s fp32
+  /// ones to rounding (a GEMM's register blocks differ with the row count), not bit for
+  /// bit. Allocation-free.
+  template <class T>
+  void rescore_intra(const T* tokens, Index stride, const Index* rows, Index count,
+                     Workspace& ws) const noexcept {
+    BFA_ASSERT(count >= 0 && count <= ws.rescore_rows());
+    if (count == 0) return;
+    const Index D = token_dim();
+    for (Index j = 0; j < count; ++j)
+      ws.rescore_x_.row(j) =
+          Eigen::Map<const Eigen::Matrix<T, 1, Eigen::Dynamic>>(tokens + rows[j] * stride, D)
+              .template cast<Scalar>();
+    intra.forward(ws.rescore_x_.data(), D, count, ws.rescore_y_.data(), 1, ws.rescore_ws_);
+    ws.rescore_y_.head(count) = ws.rescore_y_.head(count).array().logistic();
+    for (Index j = 0; j < count; ++j) ws.intra_[rows[j]] = ws.rescore_y_[j];
+  }
 
   /// Seeded heads of the paper's form: intra D -> hidden... -> 1,
   /// inter V·D_c -> hidden... -> V (torch.nn.Linear default initialisation).

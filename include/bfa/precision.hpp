@@ -8,7 +8,8 @@
 /// int32 (detail/quant.hpp has the formulas). Both apply to the GEMM layers; the one-output
 /// last layer of the intra head (a dot product fused with the activation), the
 /// activations, the sigmoid and the selection stay in the heads' Scalar. What each costs in
-/// kept tokens is in docs/performance.md.
+/// kept tokens is in docs/performance.md; a Pruner re-scores the few tokens nearest its
+/// cut with the fp32 intra head by default (PrunerOptions::rescore_fraction).
 ///
 /// **Fallback (the option asks for speed).** A reduced precision runs only where this
 /// CPU's kernel set runs it faster than fp32; elsewhere the heads run in fp32, unless

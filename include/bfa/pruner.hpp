@@ -6,6 +6,7 @@
 /// `prune()` does not allocate.
 
 #include <algorithm>
+#include <cmath>
 #include <cstring>
 #include <initializer_list>
 #include <memory>
@@ -130,6 +131,113 @@ void gather_rows(TokenMap<T> in, const Index* kept, Index k, MutableTokenMap<T> 
   }
 }
 
+namespace detail {
+/// The tokens whose S_intra decides the cut of one selection, for
+/// PrunerOptions::rescore_fraction (f): among the M local survivors, the r = ⌈f·M⌉ on
+/// each side of the global cut (ranks K − r .. K + r − 1 by F = S_inter·Ŝ), and in every
+/// view the tokens of the largest and the smallest Ŝ (whose R set the view's
+/// normalisation, which scales every F of the view). Where the global stage keeps every
+/// survivor (K = M), the local cuts decide instead: in each view v the ⌈f·N_v⌉ tokens on
+/// each side of keep_v (by Ŝ). Ranks order by (key desc, index asc), as the selection
+/// does, so the list depends on the selection alone. Allocation-free after construction.
+class CutTokens {
+ public:
+  CutTokens() = default;
+  CutTokens(const HierarchicalSelector& h, double fraction)
+      : fraction_(fraction),
+        keyed_(std::size_t(h.layout().num_tokens())),
+        survivors_(std::size_t(h.layout().num_tokens())),
+        list_(std::size_t(capacity(h, fraction))) {}
+
+  /// ⌈f·n⌉ ranks, at most n: the radius of a cut among n keys.
+  static Index radius(double fraction, Index n) noexcept {
+    return std::min(n, Index(std::ceil(fraction * double(n))));
+  }
+  /// The most tokens `collect` lists before duplicates are merged (0 for f = 0).
+  static Index capacity(const HierarchicalSelector& h, double fraction) noexcept {
+    if (!(fraction > 0.0)) return 0;
+    const ViewLayout& L = h.layout();
+    if (h.output_size() < h.survivors())
+      return 2 * L.num_views() + 2 * radius(fraction, h.survivors());
+    Index c = 0;
+    for (Index v = 0; v < L.num_views(); ++v) c += 2 + 2 * radius(fraction, L.view_size(v));
+    return c;
+  }
+
+  /// Lists the cut tokens of selection `s` (made by `h`), ascending and distinct, and
+  /// returns how many (at most min(N, capacity)).
+  template <class Scalar>
+  Index collect(const HierarchicalSelector& h, const BasicSelection<Scalar>& s) noexcept {
+    const ViewLayout& L = h.layout();
+    const Index k = h.output_size();
+    const bool global = k < h.survivors();
+    Index c = 0, m = 0;
+    for (Index v = 0; v < L.num_views(); ++v) {
+      const Index off = L.offset(v), n = L.view_size(v), keep = h.local_keep(v);
+      Keyed* b = keyed_.data();
+      for (Index i = 0; i < n; ++i)
+        b[i] = {rank_key(double(s.refined[std::size_t(off + i)])), off + i};
+      Index best = 0, worst = 0;
+      for (Index i = 1; i < n; ++i) {
+        if (ranks_before(b[i], b[best])) best = i;
+        if (ranks_before(b[worst], b[i])) worst = i;
+      }
+      list_[std::size_t(c++)] = b[best].index;
+      list_[std::size_t(c++)] = b[worst].index;
+      if (keep == 0 || keep == n) {
+        if (keep == n) m = append_survivors(b, n, double(s.inter[std::size_t(v)]), s, m);
+        continue;
+      }
+      const Index r = global ? 0 : radius(fraction_, n);
+      const Index lo = std::max<Index>(0, keep - r), hi = std::min(n, keep + r);
+      partition(b, n, lo, keep, hi);  // ranks [0, keep) are the survivors
+      for (Index i = lo; i < hi; ++i) list_[std::size_t(c++)] = b[i].index;
+      m = append_survivors(b, keep, double(s.inter[std::size_t(v)]), s, m);
+    }
+    if (global) {
+      Keyed* b = survivors_.data();
+      const Index r = radius(fraction_, m);
+      const Index lo = std::max<Index>(0, k - r), hi = std::min(m, k + r);
+      partition(b, m, lo, lo, hi);
+      for (Index i = lo; i < hi; ++i) list_[std::size_t(c++)] = b[i].index;
+    }
+    std::sort(list_.begin(), list_.begin() + c);
+    return Index(std::unique(list_.begin(), list_.begin() + c) - list_.begin());
+  }
+
+  const Index* data() const noexcept { return list_.data(); }
+
+ private:
+  struct Keyed {
+    double key;
+    Index index;
+  };
+  static bool ranks_before(const Keyed& a, const Keyed& b) noexcept {
+    return a.key > b.key || (a.key == b.key && a.index < b.index);
+  }
+  // Reorders b[0..n) so that positions [0, lo), [lo, cut), [cut, hi) and [hi, n) hold
+  // the entries of those ranks (lo <= cut <= hi <= n), each group in some order.
+  static void partition(Keyed* b, Index n, Index lo, Index cut, Index hi) noexcept {
+    if (lo > 0) std::nth_element(b, b + lo, b + n, ranks_before);
+    if (hi < n) std::nth_element(b + lo, b + hi, b + n, ranks_before);
+    if (cut > lo && cut < hi) std::nth_element(b + lo, b + cut, b + hi, ranks_before);
+  }
+  // Appends the survivors b[0..count) of a view with S_inter = inter, keyed by F.
+  template <class Scalar>
+  Index append_survivors(const Keyed* b, Index count, double inter,
+                         const BasicSelection<Scalar>& s, Index m) noexcept {
+    for (Index i = 0; i < count; ++i)
+      survivors_[std::size_t(m++)] = {
+          rank_key(inter * double(s.refined[std::size_t(b[i].index)])), b[i].index};
+    return m;
+  }
+
+  double fraction_ = 0.0;
+  std::vector<Keyed> keyed_, survivors_;
+  std::vector<Index> list_;
+};
+}  // namespace detail
+
 /// Configuration of a Pruner. Paper defaults everywhere.
 struct PrunerOptions {
   SelectionOptions selection;  ///< α, β, SAW, strict
@@ -146,6 +254,20 @@ struct PrunerOptions {
   /// rounding the operands, int8 in plain integer code): the same answers on every CPU,
   /// for measuring what the precision costs. Off by default.
   bool force_head_precision = false;
+  /// With a reduced precision that runs (head_precision() != fp32), the few scores that
+  /// decide the cut are taken in fp32. The heads score in the reduced precision and the
+  /// selection runs; then the tokens nearest the global cut (⌈f·M⌉ on each side by F,
+  /// of the M local survivors) and the tokens of each view's largest and smallest Ŝ
+  /// (whose R set its normalisation) are re-scored with the fp32 intra head (the heads'
+  /// own weights; detail::CutTokens lists them), the inter head (one row) runs in fp32,
+  /// and SAW and the selection run once more on the scores with those substituted. A
+  /// token's own S_intra dominates its R (weight 1/ε), so a reduced-precision flip is a
+  /// token near the cut, and the ranks an error moves it by grow with M: hence a
+  /// fraction. The default re-scores ~1-1.6% of the tokens at pi0 and RDT (at most
+  /// 2V + 2⌈f·M⌉ per observation), chosen by rank with ties by index: the same on every thread count.
+  /// docs/performance.md, "Reduced-precision heads", has what each f buys and costs.
+  /// 0: the reduced precision alone. No effect where the heads run in fp32. In [0, 1].
+  double rescore_fraction = 0.005;
 };
 
 /// BFA++ token pruning with the two trained heads.
@@ -179,6 +301,8 @@ class Pruner {
     BFA_CHECK(options_.threads >= 1, "threads=", options_.threads, " must be >= 1");
     detail::check_limit(options_.max_batch, kMaxBatch, "max_batch", "kMaxBatch");
     detail::check_limit(options_.threads, kMaxThreads, "threads", "kMaxThreads");
+    BFA_CHECK(options_.rescore_fraction >= 0.0 && options_.rescore_fraction <= 1.0,
+              "rescore_fraction=", options_.rescore_fraction, " is outside [0, 1]");
     BFA_CHECK((options_.head_precision == HeadPrecision::fp32 || std::is_same_v<Scalar, float>),
               "head_precision=", to_string(options_.head_precision),
               " needs Pruner<float>, but this Pruner computes in double");
@@ -288,6 +412,7 @@ class Pruner {
   struct Context {
     typename Heads<Scalar>::Workspace scores;
     Selector<Scalar> selector;
+    detail::CutTokens cuts;  // sized only where the heads re-score (rescore_fraction)
   };
 
   template <class T>
@@ -315,10 +440,12 @@ class Pruner {
   };
 
   Context make_context(const Selector<Scalar>& selector) const {
-    return Context{
-        heads_.make_workspace(layout_, running_head_precision(options_.head_precision,
-                                                              options_.force_head_precision)),
-        selector};
+    const HeadPrecision p =
+        running_head_precision(options_.head_precision, options_.force_head_precision);
+    const double f = p == HeadPrecision::fp32 ? 0.0 : options_.rescore_fraction;
+    const HierarchicalSelector& h = selector.hierarchy();
+    return Context{heads_.make_workspace(layout_, p, detail::CutTokens::capacity(h, f)), selector,
+                   f > 0.0 ? detail::CutTokens(h, f) : detail::CutTokens()};
   }
 
   template <class T>
@@ -357,11 +484,17 @@ class Pruner {
     }
   }
 
-  // Heads → scores → selection for one observation. Allocation-free.
+  // Heads → scores → selection for one observation; with a reduced precision and a
+  // rescore fraction, the cut tokens re-scored in fp32 and the selection once more.
+  // Allocation-free.
   template <class T>
   void run_one(Context& c, const T* tokens, Index stride, const T* cls, Index cls_stride,
                BasicSelection<Scalar>& result) {
     heads_.score(layout_, tokens, stride, cls, cls_stride, c.scores);
+    c.selector.select(detail::kUnguarded, c.scores.intra().data(), c.scores.inter().data(), result);
+    if (c.scores.rescore_rows() == 0) return;
+    const Index count = c.cuts.collect(c.selector.hierarchy(), result);
+    heads_.rescore_intra(tokens, stride, c.cuts.data(), count, c.scores);
     c.selector.select(detail::kUnguarded, c.scores.intra().data(), c.scores.inter().data(), result);
   }
 

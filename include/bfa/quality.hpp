@@ -20,6 +20,7 @@
 #include <vector>
 
 #include "bfa/heads.hpp"
+#include "bfa/pruner.hpp"
 #include "bfa/selection.hpp"
 #include "bfa/strategies.hpp"
 #include "bfa/synthetic.hpp"
@@ -70,6 +71,7 @@ struct QualityOptions {
   /// The trained heads' GEMM arithmetic on the held-out frames (training is fp32).
   HeadPrecision head_precision = HeadPrecision::fp32;
   bool force_head_precision = false;    ///< PrunerOptions::force_head_precision
+  double rescore_fraction = PrunerOptions{}.rescore_fraction;  ///< PrunerOptions::rescore_fraction
   std::vector<std::string> strategies;  ///< empty: strategy_names()
   Index timing_repeats = 3;             ///< calls per held-out frame timed for each strategy
 

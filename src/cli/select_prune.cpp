@@ -353,9 +353,10 @@ void add_select(CLI::App& root) {
 // (bfa/precision.hpp), so this path loads the heads and tokens as float and otherwise
 // prints what the double path prints, plus "head_precision" (asked for) and
 // "head_precision_run" (what ran: fp32 where this CPU runs the asked one slower, unless
-// --force-precision; bfa/precision.hpp).
+// --force-precision; bfa/precision.hpp) and "rescore_fraction" (PrunerOptions::
+// rescore_fraction; 0 where the heads ran in fp32, which re-score nothing).
 void prune_reduced(const SelectionArgs& args, const std::string& weights, const std::string& tokens,
-                   const OutputArgs& out, HeadPrecision precision, bool force) {
+                   const OutputArgs& out, HeadPrecision precision, bool force, double rescore) {
   const io::TokenFile<float> t = io::load_tokens<float>(tokens);
   check_saw_limit(t.layout, tokens, !args.no_saw);
   io::HeadsExpectation expect;
@@ -366,7 +367,9 @@ void prune_reduced(const SelectionArgs& args, const std::string& weights, const 
   o.selection = to_options(args, t.layout.num_views());
   o.head_precision = precision;
   o.force_head_precision = force;
+  o.rescore_fraction = rescore;
   Pruner<float> pruner(io::load_heads<float>(weights, expect), t.layout, o);
+  const double rescore_run = pruner.head_precision() == HeadPrecision::fp32 ? 0.0 : rescore;
   const bool cls = t.cls.size() > 0;
   // The pruned rows (and the kept indices) go to --output: safetensors, or CSV alone.
   auto write_output = [&](const RowMatrixXf& rows, const KeptOutput& k) {
@@ -385,6 +388,7 @@ void prune_reduced(const SelectionArgs& args, const std::string& weights, const 
     j["intra"] = per_view(t.layout, intra);
     j["head_precision"] = to_string(precision);
     j["head_precision_run"] = to_string(pruner.head_precision());
+    j["rescore_fraction"] = rescore_run;
     RowMatrixXf rows = r.pooled;
     if (r.kind == OutputKind::indices) {
       rows.resize(Index(r.kept.size()), t.tokens.cols());
@@ -402,6 +406,7 @@ void prune_reduced(const SelectionArgs& args, const std::string& weights, const 
   j["intra"] = per_view(t.layout, s.intra);
   j["head_precision"] = to_string(precision);
   j["head_precision_run"] = to_string(pruner.head_precision());
+  j["rescore_fraction"] = rescore_run;
   write_output(rows, kept_output(s.kept, s.kept_per_view, s.refined, "bfa prune"));
   print_result(out, j, t.layout, summary_of(s));
 }
@@ -432,6 +437,13 @@ void add_prune(CLI::App& root) {
                 "run --precision's arithmetic even where this CPU runs it slower than fp32 "
                 "(bf16 without bf16 instructions, int8 on the baseline kernel set), which "
                 "otherwise fall back to fp32; the JSON's head_precision_run says what ran");
+  auto rescore = std::make_shared<double>(PrunerOptions{}.rescore_fraction);
+  cmd->add_option("--rescore-fraction", *rescore,
+                  "with a reduced --precision that runs: the tokens within this fraction of "
+                  "the survivors on each side of the global cut, and each view's extremes, "
+                  "are re-scored by the fp32 intra head before a second selection; 0 = the "
+                  "reduced precision alone; in [0, 1]; no effect on fp32")
+      ->capture_default_str();
   // --- output options (--format, --output) ---
   add_format_option(*cmd, out->format);
   cmd->add_option("--output", out->output,
@@ -440,13 +452,13 @@ void add_prune(CLI::App& root) {
                   "when it ends in .csv, the kept indices alone as CSV "
                   "(index,view,row,col,score)");
   // ---
-  cmd->callback([args, weights, tokens, out, precision, force] {
+  cmd->callback([args, weights, tokens, out, precision, force, rescore] {
     const std::string* output = &out->output;
     // Before any work: the output can be written and is not an input.
     if (!output->empty()) io::check_output_path(*output, {*weights, *tokens});
     if (*precision != "fp32")
       return prune_reduced(*args, *weights, *tokens, *out, parse_head_precision(*precision),
-                           *force);
+                           *force, *rescore);
     const io::TokenFile<double> t = io::load_tokens<double>(*tokens);
     check_saw_limit(t.layout, *tokens, !args->no_saw);
     io::HeadsExpectation expect;
@@ -456,6 +468,7 @@ void add_prune(CLI::App& root) {
     Heads<double> heads = io::load_heads<double>(*weights, expect);
     PrunerOptions o;
     o.selection = to_options(*args, t.layout.num_views());
+    o.rescore_fraction = *rescore;  // no effect on fp32, but a bad value is refused all the same
     Pruner<double> pruner(std::move(heads), t.layout, o);
     if (args->strategy != "bfapp") {
       // The heads' scores, then the strategy on them (and on the tokens, where it reads

@@ -715,7 +715,7 @@ class PyPruner {
  public:
   PyPruner(const PyHeads& heads, const ViewLayout& layout, const SelectionOptions& options,
            Index max_batch, Index threads, const std::string& precision,
-           const std::string& head_precision, bool force_head_precision) {
+           const std::string& head_precision, bool force_head_precision, double rescore_fraction) {
     PrunerOptions o;
     o.selection = options;
     o.max_batch = max_batch;
@@ -724,6 +724,7 @@ class PyPruner {
       value_error("head_precision must be 'fp32', 'bf16' or 'int8', got '" + head_precision + "'");
     o.head_precision = parse_head_precision(head_precision);
     o.force_head_precision = force_head_precision;
+    o.rescore_fraction = rescore_fraction;  // the Pruner checks its range
     if (o.head_precision != HeadPrecision::fp32 && precision == "float64")
       value_error("head_precision='" + head_precision +
                   "' needs precision='float32' (the float pruner), got precision='float64'");
@@ -767,6 +768,9 @@ class PyPruner {
   }
   std::string head_precision_run() const {
     return visit([](const auto& p) { return std::string(to_string(p.head_precision())); });
+  }
+  double rescore_fraction() const {
+    return visit([](const auto& p) { return p.options().rescore_fraction; });
   }
 
   PySelection select(const py::handle& tokens, const py::handle& cls) {
@@ -1455,13 +1459,17 @@ head_precision: the heads' GEMM arithmetic, 'fp32' (default), or opt-in 'bf16' /
 (float32 pruners only; a few kept tokens may differ from fp32, docs/python.md). It is asked
 for speed: where this CPU runs it slower than fp32 (bf16 without bf16 instructions, int8 on
 the baseline kernel set) the heads run in fp32, unless force_head_precision=True;
-head_precision_run says what runs.
+head_precision_run says what runs. rescore_fraction (PrunerOptions::rescore_fraction, in
+[0, 1]): where a reduced precision runs, the tokens within that fraction of the survivors
+on each side of the global cut, and each view's extremes, are re-scored by the fp32 intra
+head before a second selection; 0: the reduced precision alone; no effect on fp32.
 )doc")
       .def(py::init<const PyHeads&, const ViewLayout&, const SelectionOptions&, Index, Index,
-                    const std::string&, const std::string&, bool>(),
+                    const std::string&, const std::string&, bool, double>(),
            py::arg("heads"), py::arg("layout"), py::arg("options") = SelectionOptions(),
            py::arg("max_batch") = 1, py::arg("threads") = 1, py::arg("precision") = "float32",
-           py::arg("head_precision") = "fp32", py::arg("force_head_precision") = false)
+           py::arg("head_precision") = "fp32", py::arg("force_head_precision") = false,
+           py::arg("rescore_fraction") = PrunerOptions{}.rescore_fraction)
       .def(
           "prune",
           [](PyPruner& p, const py::handle& tokens, const py::handle& cls, const py::handle& out,
@@ -1501,6 +1509,10 @@ side    arrays of N rows gathered with the tokens (e.g. position embeddings): ea
       .def_property_readonly("head_precision_run", &PyPruner::head_precision_run,
                              "the arithmetic the heads run: head_precision, or 'fp32' where "
                              "this CPU runs it slower and force_head_precision is off")
+      .def_property_readonly("rescore_fraction", &PyPruner::rescore_fraction,
+                             "PrunerOptions::rescore_fraction: the share of the survivors "
+                             "re-scored in fp32 on each side of the global cut where a "
+                             "reduced head precision runs (0: none)")
       .def_property_readonly("layout", &PyPruner::layout);
 
   m.def(

@@ -291,5 +291,19 @@ def test_head_precision_is_a_keyword_of_its_own(setup):
             np.testing.assert_array_equal(sel.intra, want.intra)
     _raises(ValueError, lambda: bfa.Pruner(heads, layout, head_precision="fp16"),
             "head_precision", "fp16")
+    # rescore_fraction: forwarded to PrunerOptions (0: the reduced precision alone; the
+    # range is the library's, [0, 1]).
+    assert ref.rescore_fraction > 0
+    alone = bfa.Pruner(heads, layout, head_precision="int8", force_head_precision=True,
+                       rescore_fraction=0.0)
+    wide = bfa.Pruner(heads, layout, head_precision="int8", force_head_precision=True,
+                      rescore_fraction=1.0)
+    assert alone.rescore_fraction == 0.0 and wide.rescore_fraction == 1.0
+    a, b = alone.select(tokens), wide.select(tokens)
+    assert np.count_nonzero(np.asarray(a.intra) != np.asarray(b.intra)) > 0
+    np.testing.assert_array_equal(a.inter, b.inter)
+    for f in (-0.5, 2.0):
+        _raises(ValueError, lambda: bfa.Pruner(heads, layout, rescore_fraction=f),
+                "rescore_fraction", "[0, 1]")
     _raises(ValueError, lambda: bfa.Pruner(heads, layout, precision="float64",
                                            head_precision="int8"), "float64", "int8")
