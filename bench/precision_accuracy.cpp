@@ -91,9 +91,8 @@ void kept_tokens(int observations, const std::vector<double>& fractions) {
     }
     for (std::size_t p = 1; p < modes.size(); ++p)
       std::printf("| %s | %ld | %s | %g | %.2f [%.0f] | %.2e | %.2e | %.2e | %.2e |\n",
-                  shape.name.c_str(), long(pruners[0].output_size()),
-                  to_string(modes[p].precision), modes[p].fraction,
-                  st[p].diff_sum / observations, st[p].diff_max, st[p].intra_max,
+                  shape.name.c_str(), long(pruners[0].output_size()), to_string(modes[p].precision),
+                  modes[p].fraction, st[p].diff_sum / observations, st[p].diff_max, st[p].intra_max,
                   st[p].intra_sum / double(st[p].scores), st[p].refined_max, st[p].inter_max);
     std::fflush(stdout);
   }
@@ -101,7 +100,8 @@ void kept_tokens(int observations, const std::vector<double>& fractions) {
 
 void demo_recall(const std::vector<double>& fractions) {
   std::printf(
-      "\n| demo (held-out frames) | rescore fraction | BFA++ recall | focused recall | camera share "
+      "\n| demo (held-out frames) | rescore fraction | BFA++ recall | focused recall | camera "
+      "share "
       "| recall - fp32 |\n|---|---:|---:|---:|---:|---:|\n");
   double ref = 0;
   for (HeadPrecision p : {HeadPrecision::fp32, HeadPrecision::bf16, HeadPrecision::int8})

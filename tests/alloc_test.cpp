@@ -60,31 +60,31 @@ TEST(Allocations, ReducedPrecisionPruneDoesNotAllocate) {
   // sized at configuration) and a second selection; 0: the reduced precision alone.
   for (HeadPrecision p : {HeadPrecision::bf16, HeadPrecision::int8})
     for (double rescore : {0.0, 0.25}) {
-    PrunerOptions o;
-    o.max_batch = B;
-    o.threads = 2;
-    o.head_precision = p;
-    o.force_head_precision = true;  // the reduced arithmetic on every set
-    o.rescore_fraction = rescore;
-    Pruner<float> pruner(heads, layout, o);
-    ASSERT_EQ(pruner.head_precision(), p);
-    RowMatrixXf out(B * pruner.output_size(), D);
-    RowMatrixX<Eigen::bfloat16> bf_out(pruner.output_size(), D);
-    pruner.prune_batch(B, token_map(tokens), mutable_token_map(out));  // workers are up
-    const TokenMap<float> one(tokens.data(), layout.num_tokens(), D, D);
-    const MutableTokenMap<float> one_out(out.data(), pruner.output_size(), D, D);
-    EXPECT_EQ(allocations_in([&] {
-                for (int i = 0; i < 3; ++i) pruner.prune(one, one_out);
-              }),
-              0)
-        << to_string(p) << " rescore " << rescore;
-    EXPECT_EQ(allocations_in([&] { pruner.prune(token_map(bf), mutable_token_map(bf_out)); }), 0)
-        << to_string(p) << " rescore " << rescore;
-    EXPECT_EQ(
-        allocations_in([&] { pruner.prune_batch(B, token_map(tokens), mutable_token_map(out)); }),
-        0)
-        << to_string(p) << " rescore " << rescore;
-  }
+      PrunerOptions o;
+      o.max_batch = B;
+      o.threads = 2;
+      o.head_precision = p;
+      o.force_head_precision = true;  // the reduced arithmetic on every set
+      o.rescore_fraction = rescore;
+      Pruner<float> pruner(heads, layout, o);
+      ASSERT_EQ(pruner.head_precision(), p);
+      RowMatrixXf out(B * pruner.output_size(), D);
+      RowMatrixX<Eigen::bfloat16> bf_out(pruner.output_size(), D);
+      pruner.prune_batch(B, token_map(tokens), mutable_token_map(out));  // workers are up
+      const TokenMap<float> one(tokens.data(), layout.num_tokens(), D, D);
+      const MutableTokenMap<float> one_out(out.data(), pruner.output_size(), D, D);
+      EXPECT_EQ(allocations_in([&] {
+                  for (int i = 0; i < 3; ++i) pruner.prune(one, one_out);
+                }),
+                0)
+          << to_string(p) << " rescore " << rescore;
+      EXPECT_EQ(allocations_in([&] { pruner.prune(token_map(bf), mutable_token_map(bf_out)); }), 0)
+          << to_string(p) << " rescore " << rescore;
+      EXPECT_EQ(
+          allocations_in([&] { pruner.prune_batch(B, token_map(tokens), mutable_token_map(out)); }),
+          0)
+          << to_string(p) << " rescore " << rescore;
+    }
 }
 
 TEST(Allocations, BatchOnTwoThreadsDoesNotAllocate) {

@@ -73,15 +73,14 @@ TEST(Cli, PruneInReducedHeadPrecision) {
   // --rescore-fraction (PrunerOptions::rescore_fraction): reported where the reduced
   // precision runs, 0 where fp32 runs; a value outside [0, 1] is refused, also for fp32.
   for (const char* f : {"0", "0.25"}) {
-    const CliRun r =
-        bfa_cli(std::string("prune --precision int8 --force-precision --rescore-fraction ") + f +
-                args);
+    const CliRun r = bfa_cli(
+        std::string("prune --precision int8 --force-precision --rescore-fraction ") + f + args);
     ASSERT_EQ(r.status, 0) << r.err;
     EXPECT_EQ(nlohmann::json::parse(r.out)["rescore_fraction"].get<double>(), std::atof(f));
   }
   for (const char* p : {"int8", "fp32"}) {
-    const CliRun r = bfa_cli(std::string("prune --precision ") + p + " --rescore-fraction 1.5" +
-                             args);
+    const CliRun r =
+        bfa_cli(std::string("prune --precision ") + p + " --rescore-fraction 1.5" + args);
     EXPECT_NE(r.status, 0) << p;
     EXPECT_NE(r.err.find("rescore_fraction=1.5"), std::string::npos) << r.err;
     EXPECT_NE(r.err.find("[0, 1]"), std::string::npos) << r.err;

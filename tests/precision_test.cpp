@@ -446,9 +446,8 @@ Index kept_differing(const std::vector<Index>& a, const std::vector<Index>& b) {
   return Index(a.size()) - same;
 }
 
-Pruner<float> rescoring_pruner(const Heads<float>& heads, const ViewLayout& layout,
-                               HeadPrecision p, double fraction, Index batch = 1,
-                               Index threads = 1) {
+Pruner<float> rescoring_pruner(const Heads<float>& heads, const ViewLayout& layout, HeadPrecision p,
+                               double fraction, Index batch = 1, Index threads = 1) {
   PrunerOptions o;
   o.head_precision = p;
   o.force_head_precision = true;  // the reduced arithmetic on every set
@@ -603,14 +602,13 @@ TEST(Rescore, SameOnEveryThreadCountAndBatch) {
   const Index D = 64, B = 4;
   const auto heads = Heads<float>::random(D, 3, D, {32}, {8}, Activation::gelu, 6);
   std::mt19937_64 rng(12);
-  const std::vector<float> v =
-      random_floats(rng, std::size_t(B * layout.num_tokens() * D), -1, 1);
+  const std::vector<float> v = random_floats(rng, std::size_t(B * layout.num_tokens() * D), -1, 1);
   const TokenMap<float> all(v.data(), B * layout.num_tokens(), D, D);
   Pruner<float> single = rescoring_pruner(heads, layout, HeadPrecision::int8, 0.1);
   std::vector<Selection> want;
   for (Index b = 0; b < B; ++b)
-    want.push_back(single.select(TokenMap<float>(v.data() + b * layout.num_tokens() * D,
-                                                 layout.num_tokens(), D, D)));
+    want.push_back(single.select(
+        TokenMap<float>(v.data() + b * layout.num_tokens() * D, layout.num_tokens(), D, D)));
   for (Index threads : {1, 2}) {
     Pruner<float> batch = rescoring_pruner(heads, layout, HeadPrecision::int8, 0.1, B, threads);
     RowMatrixXf out(B * batch.output_size(), D);

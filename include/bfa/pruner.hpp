@@ -224,11 +224,11 @@ class CutTokens {
   }
   // Appends the survivors b[0..count) of a view with S_inter = inter, keyed by F.
   template <class Scalar>
-  Index append_survivors(const Keyed* b, Index count, double inter,
-                         const BasicSelection<Scalar>& s, Index m) noexcept {
+  Index append_survivors(const Keyed* b, Index count, double inter, const BasicSelection<Scalar>& s,
+                         Index m) noexcept {
     for (Index i = 0; i < count; ++i)
-      survivors_[std::size_t(m++)] = {
-          rank_key(inter * double(s.refined[std::size_t(b[i].index)])), b[i].index};
+      survivors_[std::size_t(m++)] = {rank_key(inter * double(s.refined[std::size_t(b[i].index)])),
+                                      b[i].index};
     return m;
   }
 
@@ -259,14 +259,15 @@ struct PrunerOptions {
   /// selection runs; then the tokens nearest the global cut (⌈f·M⌉ on each side by F,
   /// of the M local survivors) and the tokens of each view's largest and smallest Ŝ
   /// (whose R set its normalisation) are re-scored with the fp32 intra head (the heads'
-  /// own weights; detail::CutTokens lists them), the inter head (one row) runs in fp32,
-  /// and SAW and the selection run once more on the scores with those substituted. A
-  /// token's own S_intra dominates its R (weight 1/ε), so a reduced-precision flip is a
-  /// token near the cut, and the ranks an error moves it by grow with M: hence a
-  /// fraction. The default re-scores ~1-1.6% of the tokens at pi0 and RDT (at most
-  /// 2V + 2⌈f·M⌉ per observation), chosen by rank with ties by index: the same on every thread count.
-  /// docs/performance.md, "Reduced-precision heads", has what each f buys and costs.
-  /// 0: the reduced precision alone. No effect where the heads run in fp32. In [0, 1].
+  /// own weights; detail::CutTokens lists them), and SAW and the selection run once more
+  /// on the scores with those substituted; the inter head stays in the reduced
+  /// precision. A token's own S_intra dominates its R (weight 1/ε), so a reduced-precision
+  /// flip is a token near the cut, and the ranks an error moves it by grow with M: hence
+  /// a fraction. The default re-scores 1-1.6% of the tokens at pi0 and RDT (at most
+  /// 2V + 2⌈f·M⌉ per observation, workspace sized at configuration), chosen by rank with
+  /// ties by index: the same on every thread count. docs/performance.md,
+  /// "Reduced-precision heads", has what each f buys and costs. 0: the reduced precision
+  /// alone, bit for bit. No effect where the heads run in fp32. In [0, 1].
   double rescore_fraction = 0.005;
 };
 

@@ -70,8 +70,9 @@ struct QualityOptions {
   SelectionOptions selection;  ///< α, β, SAW: paper defaults
   /// The trained heads' GEMM arithmetic on the held-out frames (training is fp32).
   HeadPrecision head_precision = HeadPrecision::fp32;
-  bool force_head_precision = false;    ///< PrunerOptions::force_head_precision
-  double rescore_fraction = PrunerOptions{}.rescore_fraction;  ///< PrunerOptions::rescore_fraction
+  bool force_head_precision = false;  ///< PrunerOptions::force_head_precision
+  /// PrunerOptions::rescore_fraction (the cut tokens re-scored in fp32)
+  double rescore_fraction = PrunerOptions{}.rescore_fraction;
   std::vector<std::string> strategies;  ///< empty: strategy_names()
   Index timing_repeats = 3;             ///< calls per held-out frame timed for each strategy
 

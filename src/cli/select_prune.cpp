@@ -457,8 +457,8 @@ void add_prune(CLI::App& root) {
     // Before any work: the output can be written and is not an input.
     if (!output->empty()) io::check_output_path(*output, {*weights, *tokens});
     if (*precision != "fp32")
-      return prune_reduced(*args, *weights, *tokens, *out, parse_head_precision(*precision),
-                           *force, *rescore);
+      return prune_reduced(*args, *weights, *tokens, *out, parse_head_precision(*precision), *force,
+                           *rescore);
     const io::TokenFile<double> t = io::load_tokens<double>(*tokens);
     check_saw_limit(t.layout, *tokens, !args->no_saw);
     io::HeadsExpectation expect;
