@@ -71,7 +71,7 @@ TEST(Cli, PruneInReducedHeadPrecision) {
   EXPECT_EQ(bad.status, 2);
   EXPECT_NE(bad.err.find("fp16"), std::string::npos) << bad.err;
   // --rescore-fraction (PrunerOptions::rescore_fraction): reported where the reduced
-  // precision runs, 0 where fp32 runs; a value outside [0, 1] is refused, also for fp32.
+  // precision runs; a value outside [0, 1] is a usage error, also for fp32.
   for (const char* f : {"0", "0.25"}) {
     const CliRun r = bfa_cli(
         std::string("prune --precision int8 --force-precision --rescore-fraction ") + f + args);
@@ -81,9 +81,9 @@ TEST(Cli, PruneInReducedHeadPrecision) {
   for (const char* p : {"int8", "fp32"}) {
     const CliRun r =
         bfa_cli(std::string("prune --precision ") + p + " --rescore-fraction 1.5" + args);
-    EXPECT_NE(r.status, 0) << p;
-    EXPECT_NE(r.err.find("rescore_fraction=1.5"), std::string::npos) << r.err;
-    EXPECT_NE(r.err.find("[0, 1]"), std::string::npos) << r.err;
+    EXPECT_EQ(r.status, 2) << p << r.err;
+    EXPECT_NE(r.err.find("--rescore-fraction"), std::string::npos) << r.err;
+    EXPECT_NE(r.err.find("1.5"), std::string::npos) << r.err;
   }
 }
 
@@ -290,6 +290,8 @@ TEST(Cli, NumericOptionsRefuseEmptyNonFiniteAndOutOfRangeValuesWithExitTwo) {
       prune + " --seed -1",
       prune + " --seed ''",
       prune + " --seed 1.5",
+      prune + " --precision int8 --rescore-fraction nan",
+      prune + " --precision int8 --rescore-fraction -0.1",
       train + " --heldout-fraction nan",
       train + " --heldout-fraction ''",
       train + " --lr ''",

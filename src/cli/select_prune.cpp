@@ -443,6 +443,7 @@ void add_prune(CLI::App& root) {
                   "the survivors on each side of the global cut, and each view's extremes, "
                   "are re-scored by the fp32 intra head before a second selection; 0 = the "
                   "reduced precision alone; in [0, 1]; no effect on fp32")
+      ->check(CLI::Range(0.0, 1.0))
       ->capture_default_str();
   // --- output options (--format, --output) ---
   add_format_option(*cmd, out->format);
@@ -468,7 +469,7 @@ void add_prune(CLI::App& root) {
     Heads<double> heads = io::load_heads<double>(*weights, expect);
     PrunerOptions o;
     o.selection = to_options(*args, t.layout.num_views());
-    o.rescore_fraction = *rescore;  // no effect on fp32, but a bad value is refused all the same
+    o.rescore_fraction = *rescore;  // no effect on fp32 (its range is checked when parsed)
     Pruner<double> pruner(std::move(heads), t.layout, o);
     if (args->strategy != "bfapp") {
       // The heads' scores, then the strategy on them (and on the tokens, where it reads
