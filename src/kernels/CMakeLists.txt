@@ -11,11 +11,17 @@ if(CMAKE_SYSTEM_PROCESSOR MATCHES "^(x86_64|AMD64|amd64)$" AND
    CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
   set(bfa_x86 ON)
   list(APPEND bfa_kernel_sources kernels_avx2.cpp kernels_avx512.cpp
-    qgemm_kernels_avx2.cpp qgemm_kernels_avx512.cpp)
+    qgemm_kernels_avx2.cpp qgemm_kernels_avx512.cpp
+    qgemm_kernels_avx512vnni.cpp qgemm_kernels_avx512bf16.cpp)
   set_source_files_properties(kernels_avx2.cpp qgemm_kernels_avx2.cpp PROPERTIES
     COMPILE_OPTIONS "-mavx2;-mfma")
   set_source_files_properties(kernels_avx512.cpp qgemm_kernels_avx512.cpp PROPERTIES COMPILE_OPTIONS
     "-mavx512f;-mavx512dq;-mavx512bw;-mavx512vl;-mavx2;-mfma")
+  # The AVX-512 set's extensions (qgemm_avx512x.inc), chosen only where the CPU has them.
+  set_source_files_properties(qgemm_kernels_avx512vnni.cpp PROPERTIES COMPILE_OPTIONS
+    "-mavx512f;-mavx512dq;-mavx512bw;-mavx512vl;-mavx2;-mfma;-mavx512vnni")
+  set_source_files_properties(qgemm_kernels_avx512bf16.cpp PROPERTIES COMPILE_OPTIONS
+    "-mavx512f;-mavx512dq;-mavx512bw;-mavx512vl;-mavx2;-mfma;-mavx512bf16")
 endif()
 add_library(bfa_kernels OBJECT ${bfa_kernel_sources})
 target_include_directories(bfa_kernels PRIVATE ${PROJECT_SOURCE_DIR}/include)

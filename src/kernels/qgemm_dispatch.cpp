@@ -1,5 +1,6 @@
 // The reduced-precision kernels' table (include/bfa/detail/quant.hpp), chosen with the
 // other kernels' set, and the int8 weight packing done at configuration.
+#include <atomic>
 #include <cstdint>
 
 #include "bfa/detail/dispatch.hpp"
@@ -18,30 +19,111 @@ extern const detail::QuantKernels quant_table;
 namespace avx512 {
 extern const detail::QuantKernels quant_table;
 }
+namespace avx512vnni {  // extension tables (qgemm_avx512x.inc)
+extern const detail::QuantKernels quant_table;
+}
+namespace avx512bf16 {
+extern const detail::QuantKernels quant_table;
+}
 #endif
 }  // namespace kernels
 
 // Which reduced precisions the active set runs faster than fp32 (precision.hpp). The
 // baseline set's int8 is plain integer code (no u8·s8 multiply-add before SSSE3), about
-// 12x slower than the fp32 GEMM it would replace; no set has a bf16-instruction kernel.
+// 12x slower than the fp32 GEMM it would replace; bf16 runs where the table has the
+// `vdpbf16ps` kernel (the AVX-512 set on CPUs with AVX-512 BF16).
 HeadPrecision running_head_precision(HeadPrecision requested, bool force) {
   if (force || requested == HeadPrecision::fp32) return requested;
   if (requested == HeadPrecision::int8 && active_isa() != Isa::baseline) return requested;
+  if (requested == HeadPrecision::bf16 && detail::quant_kernels().gemm_bf16 != nullptr)
+    return requested;
   return HeadPrecision::fp32;
 }
 
 namespace detail {
 
+namespace {
+std::atomic<const QuantKernels*> g_quant_forced{nullptr};
+
+// The names of the kernels every set's own table runs.
+QuantKernels named(const QuantKernels& t, const char* int8) noexcept {
+  QuantKernels k = t;
+  k.int8_kernel = int8;
+  k.bf16_kernel = "emulated (bf16-rounded operands, fp32 GEMM)";
+  return k;
+}
+
+#if BFA_X86_KERNELS
+// libgcc's checks (GCC 12 knows both names) include the operating system's support for
+// the AVX-512 registers; the AVX-512 set is only chosen where that holds.
+bool cpu_has_vnni() noexcept {
+  return __builtin_cpu_supports("avx512vnni");
+}
+bool cpu_has_bf16() noexcept {
+  return __builtin_cpu_supports("avx512bf16");
+}
+
+QuantKernels avx512_table() noexcept {
+  QuantKernels k = named(kernels::avx512::quant_table, "vpmaddubsw (AVX2), 3 rows x 16 channels");
+  if (const QuantKernels* v = vnni_int8_kernels()) k = extend_quant_kernels(k, *v);
+  if (const QuantKernels* b = bf16_kernels()) k = extend_quant_kernels(k, *b);
+  return k;
+}
+#endif
+}  // namespace
+
+const QuantKernels* vnni_int8_kernels() noexcept {
+#if BFA_X86_KERNELS
+  if (isa_supported(Isa::avx512) && cpu_has_vnni()) return &kernels::avx512vnni::quant_table;
+#endif
+  return nullptr;
+}
+
+const QuantKernels* bf16_kernels() noexcept {
+#if BFA_X86_KERNELS
+  if (isa_supported(Isa::avx512) && cpu_has_bf16()) return &kernels::avx512bf16::quant_table;
+#endif
+  return nullptr;
+}
+
+QuantKernels extend_quant_kernels(const QuantKernels& base, const QuantKernels& ext) noexcept {
+  QuantKernels k = base;
+  if (ext.quantize_rows != nullptr) k.quantize_rows = ext.quantize_rows;
+  if (ext.gemm_int8 != nullptr) {
+    k.gemm_int8 = ext.gemm_int8;
+    k.int8_panel = ext.int8_panel;
+    k.int8_kernel = ext.int8_kernel;
+  }
+  if (ext.gemm_bf16 != nullptr) {
+    k.to_bf16 = ext.to_bf16;
+    k.gemm_bf16 = ext.gemm_bf16;
+    k.bf16_kernel = ext.bf16_kernel;
+  }
+  return k;
+}
+
+void set_quant_kernels(const QuantKernels* k) noexcept {
+  g_quant_forced.store(k, std::memory_order_release);
+}
+
 const QuantKernels& quant_kernels() {
+  if (const QuantKernels* k = g_quant_forced.load(std::memory_order_acquire)) return *k;
   switch (kernels().isa) {
 #if BFA_X86_KERNELS
-    case Isa::avx512:
-      return kernels::avx512::quant_table;
-    case Isa::avx2:
-      return kernels::avx2::quant_table;
+    case Isa::avx512: {
+      static const QuantKernels t = avx512_table();
+      return t;
+    }
+    case Isa::avx2: {
+      static const QuantKernels t =
+          named(kernels::avx2::quant_table, "vpmaddubsw (AVX2), 3 rows x 16 channels");
+      return t;
+    }
 #endif
-    default:
-      return kernels::baseline::quant_table;
+    default: {
+      static const QuantKernels t = named(kernels::baseline::quant_table, "plain integer code");
+      return t;
+    }
   }
 }
 
@@ -56,7 +138,7 @@ KIndex packed_int8_bytes(KIndex out, KIndex in) noexcept {
 }
 
 PackedInt8 pack_int8(const float* w, KIndex out, KIndex in, std::int8_t* weights,
-                     std::int32_t* comp, float* scale) noexcept {
+                     std::int32_t* comp, float* scale, KIndex panel) noexcept {
   const KIndex po = round_up(out, 16), pi = round_up(in, kInt8DepthStep), k4s = pi / 4;
   const float levels = float(kInt8WeightLevels);
   for (KIndex n = 0; n < po; ++n) {
@@ -79,11 +161,32 @@ PackedInt8 pack_int8(const float* w, KIndex out, KIndex in, std::int8_t* weights
         q = int(__builtin_rintf(t));
       }
       sum += q;
-      weights[((n / 8 * k4s + k / 4) * 8 + n % 8) * 4 + k % 4] = std::int8_t(q);
+      weights[((n / panel * k4s + k / 4) * panel + n % panel) * 4 + k % 4] = std::int8_t(q);
     }
     comp[n] = kInt8ActOffset * sum;
   }
-  return PackedInt8{weights, comp, scale, out, in, po, pi};
+  return PackedInt8{weights, comp, scale, out, in, po, pi, panel};
+}
+
+KIndex packed_bf16_elems(KIndex out, KIndex in) noexcept {
+  return round_up(out, 16) * round_up(in, kBf16DepthStep);
+}
+
+PackedBf16 pack_bf16(const float* w, KIndex out, KIndex in, std::uint16_t* weights) noexcept {
+  const KIndex po = round_up(out, 16), pi = round_up(in, kBf16DepthStep), k2s = pi / 2;
+  for (KIndex n = 0; n < po; ++n)
+    for (KIndex k = 0; k < pi; ++k) {
+      std::uint16_t b = 0;
+      if (n < out && k < in) {
+        unsigned u;
+        __builtin_memcpy(&u, w + n * in + k, 4);
+        // round_bf16's rounding (to nearest even; NaN quiet and NaN), kept as its top half.
+        b = (u & 0x7fffffffu) > 0x7f800000u ? std::uint16_t((u | 0x00400000u) >> 16)
+                                            : std::uint16_t((u + 0x7fffu + ((u >> 16) & 1u)) >> 16);
+      }
+      weights[((n / 16 * k2s + k / 2) * 16 + n % 16) * 2 + k % 2] = b;
+    }
+  return PackedBf16{weights, out, in, po, pi};
 }
 
 }  // namespace detail

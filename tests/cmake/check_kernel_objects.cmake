@@ -5,7 +5,7 @@
 # -DNM=<nm> -DOBJECTS=<list of objects>
 set(checked 0)
 foreach(obj IN LISTS OBJECTS)
-  if(NOT obj MATCHES "kernels_(baseline|avx2|avx512)\\.cpp\\.o(bj)?$")
+  if(NOT obj MATCHES "kernels_(baseline|avx2|avx512|avx512vnni|avx512bf16)\\.cpp\\.o(bj)?$")
     continue()
   endif()
   set(isa ${CMAKE_MATCH_1})

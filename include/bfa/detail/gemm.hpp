@@ -10,8 +10,10 @@
 ///
 /// A float layer may instead run in reduced precision (HeadPrecision, detail/quant.hpp):
 /// `reserve` then takes the weights and keeps their converted copy (bf16-rounded floats,
-/// or packed int8 with per-channel scales) and the per-call scratch, so `run` stays
-/// allocation-free and reads its own copy, not the `w` it is given.
+/// bf16 packed for the `vdpbf16ps` kernel, or packed int8 with per-channel scales) and the
+/// per-call scratch, so `run` stays allocation-free and reads its own copy, not the `w` it
+/// is given. The layer keeps the kernel table of its `reserve` (quant_kernels()), whose
+/// packing its copy follows.
 
 #include <Eigen/Core>
 #include <algorithm>
@@ -92,14 +94,19 @@ class LayerGemm {
     if constexpr (std::is_same_v<Scalar, float>) {
       if (precision_ == HeadPrecision::int8) {
         BFA_ASSERT(rows <= rows_);
-        const QuantKernels& k = quant_kernels();
+        const QuantKernels& k = *quant_;
         k.quantize_rows(x, x_stride, rows, in_, packed_in_, act_.data(), act_scale_.data());
         k.gemm_int8(act_.data(), rows, act_scale_.data(), packed(), y, y_stride);
         return;
       }
       if (precision_ == HeadPrecision::bf16) {
         BFA_ASSERT(rows <= rows_);
-        quant_kernels().round_bf16(x, x_stride, rows, in_, rounded_x_.data(), in_);
+        if (quant_->gemm_bf16 != nullptr) {  // bf16 instructions
+          quant_->to_bf16(x, x_stride, rows, in_, packed_in_, bf16_x_.data());
+          quant_->gemm_bf16(bf16_x_.data(), rows, packed_bf16(), y, y_stride);
+          return;
+        }
+        quant_->round_bf16(x, x_stride, rows, in_, rounded_x_.data(), in_);
         multiply(rounded_x_.data(), in_, rows, rounded_w_.data(), y, y_stride, Scalar(1));
         return;
       }
@@ -170,10 +177,19 @@ class LayerGemm {
 
   // The reduced-precision copies of the weights and the per-call scratch (float only).
   void convert(Index rows, const float* w) {
+    quant_ = &quant_kernels();
+    if (precision_ == HeadPrecision::bf16 && quant_->gemm_bf16 != nullptr) {
+      packed_in_ = (in_ + kBf16DepthStep - 1) / kBf16DepthStep * kBf16DepthStep;
+      packed_out_ = (out_ + 15) / 16 * 16;
+      bf16_w_.resize(std::size_t(packed_bf16_elems(out_, in_)));
+      bf16_x_.resize(std::size_t(std::max<Index>(rows, 1) * packed_in_));
+      pack_bf16(w, out_, in_, bf16_w_.data());
+      return;
+    }
     if (precision_ == HeadPrecision::bf16) {
       rounded_w_.resize(std::size_t(out_ * in_));
       rounded_x_.resize(std::size_t(rows * in_));
-      quant_kernels().round_bf16(w, in_, out_, in_, rounded_w_.data(), in_);
+      quant_->round_bf16(w, in_, out_, in_, rounded_w_.data(), in_);
       return;
     }
     BFA_CHECK(in_ <= kInt8MaxDepth, "head precision int8 needs layers of at most ", kInt8MaxDepth,
@@ -185,12 +201,16 @@ class LayerGemm {
     w_scale_.resize(std::size_t(packed_out_));
     act_.resize(std::size_t(std::max<Index>(rows, 1) * packed_in_));
     act_scale_.resize(std::size_t(std::max<Index>(rows, 1)));
-    pack_int8(w, out_, in_, packed_w_.data(), comp_.data(), w_scale_.data());
+    pack_int8(w, out_, in_, packed_w_.data(), comp_.data(), w_scale_.data(), quant_->int8_panel);
   }
 
   PackedInt8 packed() const noexcept {
-    return PackedInt8{packed_w_.data(), comp_.data(), w_scale_.data(), out_, in_,
-                      packed_out_,      packed_in_};
+    return PackedInt8{packed_w_.data(), comp_.data(), w_scale_.data(),    out_, in_,
+                      packed_out_,      packed_in_,   quant_->int8_panel};
+  }
+
+  PackedBf16 packed_bf16() const noexcept {
+    return PackedBf16{bf16_w_.data(), out_, in_, packed_out_, packed_in_};
   }
 
   template <class T>
@@ -200,7 +220,9 @@ class LayerGemm {
   Index out_ = 0;
   Index in_ = 0;
   HeadPrecision precision_ = HeadPrecision::fp32;
-  AlignedVector<float> rounded_w_, rounded_x_;  // bf16
+  const QuantKernels* quant_ = nullptr;         // the table of reserve (reduced precision)
+  AlignedVector<float> rounded_w_, rounded_x_;  // bf16, emulated
+  AlignedVector<std::uint16_t> bf16_w_, bf16_x_;  // bf16, vdpbf16ps
   AlignedVector<std::int8_t> packed_w_;         // int8
   AlignedVector<std::int32_t> comp_;
   AlignedVector<float> w_scale_, act_scale_;

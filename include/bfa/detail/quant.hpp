@@ -26,6 +26,13 @@
 ///   rounded operands: a bf16 product is exact in float, so this is the arithmetic of a
 ///   bf16 dot product that accumulates in fp32, up to the order of the sum).
 ///
+/// AVX-512 VNNI and AVX-512 BF16 (src/kernels/qgemm_avx512x.inc): where the CPU has them,
+/// the AVX-512 set's table gains a `vpdpbusd` int8 kernel (the same sums, exact in int32,
+/// so the same bits; its weights are packed in panels of 16 channels instead of 8) and a
+/// `vdpbf16ps` bf16 kernel (`gemm_bf16`: bf16 operands in memory, fp32 accumulation in
+/// another order than the emulation's fp32 GEMM, and bf16 denormals read as zero; see
+/// precision.hpp). A layer keeps the table it was configured with (LayerGemm).
+///
 /// Only plain structs and function pointers cross this header (see dispatch.hpp).
 
 #include <cstdint>
@@ -48,11 +55,24 @@ inline constexpr KIndex kInt8MaxDepth =
 
 /// Weights of one layer in the int8 kernel's layout (caller-owned buffers).
 struct PackedInt8 {
-  const std::int8_t* weights;    ///< [padded_out / 8][padded_in / 4][8][4], 32-byte aligned
+  /// [padded_out / panel][padded_in / 4][panel][4], 32-byte aligned
+  const std::int8_t* weights;
   const std::int32_t* comp;      ///< [padded_out] kInt8ActOffset·Σ_k w[n, k]
   const float* scale;            ///< [padded_out] per-channel weight scale (0 for a zero row)
   KIndex out, in;                ///< the layer's shape
   KIndex padded_out, padded_in;  ///< out rounded up to 16, in to kInt8DepthStep
+  KIndex panel = 8;              ///< channels per panel: QuantKernels::int8_panel of its kernel
+};
+
+inline constexpr KIndex kBf16DepthStep = 2;  ///< bf16: the depth is padded to pairs
+
+/// Weights of one layer in the `vdpbf16ps` kernel's layout (caller-owned buffer).
+struct PackedBf16 {
+  /// [padded_out / 16][padded_in / 2][16][2] bf16 bits (round to nearest even), 64-byte
+  /// aligned; the padding is zero
+  const std::uint16_t* weights;
+  KIndex out, in;                ///< the layer's shape
+  KIndex padded_out, padded_in;  ///< out rounded up to 16, in to kBf16DepthStep
 };
 
 struct QuantKernels {
@@ -69,18 +89,56 @@ struct QuantKernels {
   /// dst[r, c] = bf16(src[r, c]) (round to nearest even; NaN stays NaN), as float.
   void (*round_bf16)(const float* src, KIndex src_stride, KIndex rows, KIndex cols, float* dst,
                      KIndex dst_stride);
+  /// Channels per panel of the packed weights gemm_int8 reads (pack_int8).
+  KIndex int8_panel = 8;
+  /// dst[r·padded_cols + c] = the bf16 bits of src[r·stride + c] (as round_bf16), zeros in
+  /// columns cols..padded_cols. Null where gemm_bf16 is.
+  void (*to_bf16)(const float* src, KIndex stride, KIndex rows, KIndex cols, KIndex padded_cols,
+                  std::uint16_t* dst) = nullptr;
+  /// y[m, n] += Σ_k a[m, k]·w[n, k] for m < rows, n < w.out, from bf16 operands (a: rows x
+  /// w.padded_in, from to_bf16), accumulated in fp32. Null: this set has no bf16
+  /// instructions, and bf16 runs emulated (round_bf16, then the fp32 GEMM).
+  void (*gemm_bf16)(const std::uint16_t* a, KIndex rows, const PackedBf16& w, float* y,
+                    KIndex y_stride) = nullptr;
+  /// What gemm_int8 and the bf16 product run, in words (bfa_bench's context line).
+  const char* int8_kernel = nullptr;
+  const char* bf16_kernel = nullptr;
 };
 
-/// The set chosen with detail::kernels().
+/// The set chosen with detail::kernels(): on the AVX-512 set, with the VNNI int8 and the
+/// BF16 kernels where the CPU has those instructions; or the table set_quant_kernels gave.
 const QuantKernels& quant_kernels();
+
+/// The extension tables of the AVX-512 VNNI int8 kernel and of the AVX-512 BF16 kernels
+/// (only their own entries set), or nullptr where this build or CPU lacks the instructions.
+const QuantKernels* vnni_int8_kernels() noexcept;
+const QuantKernels* bf16_kernels() noexcept;
+
+/// `base` with the entries `ext` sets (non-null: gemm_int8 with its int8_panel and
+/// int8_kernel, quantize_rows, to_bf16 with gemm_bf16 and bf16_kernel) in their place.
+QuantKernels extend_quant_kernels(const QuantKernels& base, const QuantKernels& ext) noexcept;
+
+/// Makes quant_kernels() return *k for everything configured afterwards (nullptr: the
+/// CPU's choice again); for tests, e.g. to run kernels built for emulation. `*k` must
+/// outlive its use. Not to be called while other threads run bfa.
+void set_quant_kernels(const QuantKernels* k) noexcept;
 
 /// Bytes of the packed weights of a layer [out, in].
 KIndex packed_int8_bytes(KIndex out, KIndex in) noexcept;
 
 /// Quantises w [out, in] (row stride in) per output channel into `weights`
-/// (packed_int8_bytes(out, in) bytes, 32-byte aligned), `comp` and `scale` (padded_out
-/// entries each), and returns the description.
+/// (packed_int8_bytes(out, in) bytes, 32-byte aligned, in panels of `panel` = 8 or 16
+/// channels: the int8_panel of the kernel that will read them), `comp` and `scale`
+/// (padded_out entries each), and returns the description.
 PackedInt8 pack_int8(const float* w, KIndex out, KIndex in, std::int8_t* weights,
-                     std::int32_t* comp, float* scale) noexcept;
+                     std::int32_t* comp, float* scale,
+                     KIndex panel = quant_kernels().int8_panel) noexcept;
+
+/// Elements (uint16) of the packed bf16 weights of a layer [out, in].
+KIndex packed_bf16_elems(KIndex out, KIndex in) noexcept;
+
+/// Rounds w [out, in] (row stride in) to bf16 into `weights` (packed_bf16_elems(out, in)
+/// elements, 64-byte aligned) and returns the description.
+PackedBf16 pack_bf16(const float* w, KIndex out, KIndex in, std::uint16_t* weights) noexcept;
 
 }  // namespace bfa::detail

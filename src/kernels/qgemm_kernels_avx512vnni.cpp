@@ -1,0 +1,6 @@
+// The int8 head GEMM with AVX-512 VNNI (`vpdpbusd`), an extension of the AVX-512 set's
+// table chosen where the CPU has VNNI; flags in CMakeLists.txt (only this file gets
+// -mavx512vnni).
+#define BFA_KERNEL_ISA avx512vnni
+#define BFA_QGEMM_VNNI 1
+#include "qgemm_avx512x.inc"
