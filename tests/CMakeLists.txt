@@ -56,6 +56,22 @@ target_link_libraries(bfa_viz_tests PRIVATE bfa::viz PNG::PNG)
 bfa_add_test(bfa_core_tests
   tensor_test.cpp mlp_test.cpp heads_test.cpp spatial_weighting_test.cpp selection_test.cpp
   pruner_test.cpp limits_test.cpp dispatch_test.cpp precision_test.cpp)
+# The AVX-512 VNNI / BF16 head kernels built for emulation (SIMDe, header-only), so that
+# precision_test and alloc_test run them on CPUs without the instructions; one object for
+# both executables. Needs an x86 CPU with AVX2 at run time (the tests check).
+find_path(BFA_SIMDE_INCLUDE simde/x86/avx512.h)
+if(BFA_SIMDE_INCLUDE AND CMAKE_SYSTEM_PROCESSOR MATCHES "^(x86_64|AMD64|amd64)$" AND
+   CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
+  add_library(bfa_qgemm_emulated OBJECT qgemm_emulated.cpp)
+  target_include_directories(bfa_qgemm_emulated PRIVATE ${PROJECT_SOURCE_DIR}/include
+                                                        ${BFA_SIMDE_INCLUDE})
+  target_compile_features(bfa_qgemm_emulated PRIVATE cxx_std_17)
+  target_compile_options(bfa_qgemm_emulated PRIVATE -mavx2 -mfma -ffp-contract=off -Wno-psabi)
+  target_link_libraries(bfa_qgemm_emulated PRIVATE bfa_project_options)
+  set(bfa_qgemm_emulated_objects $<TARGET_OBJECTS:bfa_qgemm_emulated>)
+  target_sources(bfa_core_tests PRIVATE ${bfa_qgemm_emulated_objects})
+  target_compile_definitions(bfa_core_tests PRIVATE BFA_TEST_QGEMM_EMULATED=1)
+endif()
 # The thread-safety contract. Header-only (its own instantiations), so that the tsan
 # preset builds this one file and not the library.
 add_executable(bfa_concurrency_tests concurrency_test.cpp $<TARGET_OBJECTS:bfa_kernels>)
@@ -78,6 +94,10 @@ if(CMAKE_NM)
 endif()
 # Its own executable: it replaces the C allocator to count allocations.
 bfa_add_test(bfa_alloc_tests alloc_test.cpp)
+if(TARGET bfa_qgemm_emulated)
+  target_sources(bfa_alloc_tests PRIVATE ${bfa_qgemm_emulated_objects})
+  target_compile_definitions(bfa_alloc_tests PRIVATE BFA_TEST_QGEMM_EMULATED=1)
+endif()
 foreach(isa baseline avx2)
   gtest_discover_tests(bfa_alloc_tests DISCOVERY_MODE PRE_TEST TEST_PREFIX "${isa}."
     PROPERTIES ENVIRONMENT "BFA_ISA=${isa}")

@@ -10,10 +10,16 @@
 #include <vector>
 
 #include "alloc_counter.hpp"
+#include "bfa/detail/quant.hpp"
 #include "bfa/pruner.hpp"
 #include "isa_environment.hpp"
 
 namespace bfa {
+#if BFA_TEST_QGEMM_EMULATED
+namespace kernels::avx512x_emulated {  // tests/qgemm_emulated.cpp
+extern const detail::QuantKernels quant_table;
+}
+#endif
 namespace {
 
 using testing::allocations_in;
@@ -82,6 +88,44 @@ TEST(Allocations, ReducedPrecisionPruneDoesNotAllocate) {
         << to_string(p);
   }
 }
+
+#if BFA_TEST_QGEMM_EMULATED
+// The AVX-512 VNNI int8 and BF16 kernels, built for emulation (tests/qgemm_emulated.cpp)
+// and laid over the active set's table: their packed weights and the bf16 activations'
+// scratch are made at configuration, their partial sums live on the stack. (Where the CPU
+// has the instructions, the test above runs its own kernels on the AVX-512 set.)
+TEST(Allocations, ExtensionKernelsDoNotAllocate) {
+  if (!isa_supported(Isa::avx2)) GTEST_SKIP() << "the emulated kernels need AVX2";
+  struct Restore {
+    ~Restore() { detail::set_quant_kernels(nullptr); }
+  } restore;
+  const detail::QuantKernels table =
+      detail::extend_quant_kernels(detail::quant_kernels(), kernels::avx512x_emulated::quant_table);
+  detail::set_quant_kernels(&table);
+  const ViewLayout layout = ViewLayout::uniform(2, 6, 6);
+  const Index D = 136, B = 2;
+  const auto heads = Heads<float>::random(D, 2, D, {70}, {20}, Activation::gelu, 5);
+  RowMatrixXf tokens = RowMatrixXf::Random(B * layout.num_tokens(), D);
+  for (HeadPrecision p : {HeadPrecision::bf16, HeadPrecision::int8}) {
+    PrunerOptions o;
+    o.max_batch = B;
+    o.threads = 2;
+    o.head_precision = p;
+    o.force_head_precision = p == HeadPrecision::int8;  // bf16 runs unforced here
+    Pruner<float> pruner(heads, layout, o);
+    ASSERT_EQ(pruner.head_precision(), p);
+    RowMatrixXf out(B * pruner.output_size(), D);
+    pruner.prune_batch(B, token_map(tokens), mutable_token_map(out));  // workers are up
+    const TokenMap<float> one(tokens.data(), layout.num_tokens(), D, D);
+    const MutableTokenMap<float> one_out(out.data(), pruner.output_size(), D, D);
+    EXPECT_EQ(allocations_in([&] { pruner.prune(one, one_out); }), 0) << to_string(p);
+    EXPECT_EQ(
+        allocations_in([&] { pruner.prune_batch(B, token_map(tokens), mutable_token_map(out)); }),
+        0)
+        << to_string(p);
+  }
+}
+#endif
 
 TEST(Allocations, BatchOnTwoThreadsDoesNotAllocate) {
   const ViewLayout layout = ViewLayout::uniform(3, 16, 16);

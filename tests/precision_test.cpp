@@ -2,9 +2,11 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdint>
 #include <cstring>
+#include <limits>
 #include <random>
 #include <vector>
 
@@ -19,6 +21,11 @@
 // (BFA_ISA), and every set must give the oracle's bits.
 
 namespace bfa {
+#if BFA_TEST_QGEMM_EMULATED
+namespace kernels::avx512x_emulated {  // tests/qgemm_emulated.cpp
+extern const detail::QuantKernels quant_table;
+}
+#endif
 namespace {
 
 using detail::KIndex;
@@ -283,6 +290,301 @@ TEST(Precision, Int8GemmAgreesWithTheOracleBitForBit) {
   }
 }
 
+// --- The AVX-512 VNNI and BF16 kernels (src/kernels/qgemm_avx512x.inc) ---
+// round_bf16 of one value (the rounding the tests above check against the definition;
+// it also overflows to infinity above the largest bf16's half step).
+float round_bf16_of(float x) {
+  float y;
+  detail::quant_kernels().round_bf16(&x, 1, 1, 1, &y, 1);
+  return y;
+}
+
+// The builds of these kernels this binary can run: the CPU's own, where it has the instructions,
+// and the emulated build (tests/qgemm_emulated.cpp, SIMDe over AVX2), where SIMDe was
+// found; each laid over the active set's table as qgemm_dispatch.cpp does.
+struct ExtensionTable {
+  const char* name;
+  detail::QuantKernels table;
+};
+
+std::vector<ExtensionTable> extension_tables(bool int8) {
+  std::vector<ExtensionTable> out;
+  const detail::QuantKernels& base = detail::quant_kernels();
+  if (const detail::QuantKernels* native =
+          int8 ? detail::vnni_int8_kernels() : detail::bf16_kernels())
+    out.push_back({"native", detail::extend_quant_kernels(base, *native)});
+#if BFA_TEST_QGEMM_EMULATED
+  if (isa_supported(Isa::avx2))
+    out.push_back(
+        {"emulated", detail::extend_quant_kernels(base, kernels::avx512x_emulated::quant_table)});
+#endif
+  return out;
+}
+
+TEST(Precision, TheExtensionKernelsAreTested) {
+#if BFA_TEST_QGEMM_EMULATED
+  if (isa_supported(Isa::avx2)) {
+    EXPECT_FALSE(extension_tables(true).empty());
+    EXPECT_FALSE(extension_tables(false).empty());
+  }
+#endif
+  // Where the CPU has the instructions, the AVX-512 set runs them.
+  const bool avx512 = active_isa() == Isa::avx512;
+  EXPECT_EQ(detail::quant_kernels().int8_panel,
+            avx512 && detail::vnni_int8_kernels() != nullptr ? 16 : 8);
+  EXPECT_EQ(detail::quant_kernels().gemm_bf16 != nullptr,
+            avx512 && detail::bf16_kernels() != nullptr);
+  for (const ExtensionTable& e : extension_tables(true)) {
+    EXPECT_EQ(e.table.int8_panel, 16) << e.name;
+    EXPECT_NE(std::string(e.table.int8_kernel).find("vpdpbusd"), std::string::npos) << e.name;
+  }
+  for (const ExtensionTable& e : extension_tables(false)) {
+    ASSERT_NE(e.table.gemm_bf16, nullptr) << e.name;
+    EXPECT_NE(std::string(e.table.bf16_kernel).find("vdpbf16ps"), std::string::npos) << e.name;
+  }
+}
+
+// y = y0 + the int8 product of x [rows, in] and w [out, in] through table k (its own
+// packing), y's row stride y_stride.
+std::vector<float> int8_product(const detail::QuantKernels& k, const std::vector<float>& w,
+                                KIndex out, KIndex in, const std::vector<float>& x,
+                                KIndex x_stride, KIndex rows, std::vector<float> y,
+                                KIndex y_stride) {
+  const KIndex po = (out + 15) / 16 * 16;
+  std::vector<std::int8_t, Eigen::aligned_allocator<std::int8_t>> packed(
+      std::size_t(detail::packed_int8_bytes(out, in)));
+  std::vector<std::int32_t> comp(static_cast<std::size_t>(po));
+  std::vector<float> scale(static_cast<std::size_t>(po));
+  const detail::PackedInt8 p =
+      detail::pack_int8(w.data(), out, in, packed.data(), comp.data(), scale.data(), k.int8_panel);
+  EXPECT_EQ(p.panel, k.int8_panel);
+  std::vector<std::uint8_t> a(static_cast<std::size_t>(rows * p.padded_in));
+  std::vector<float> as(static_cast<std::size_t>(rows));
+  k.quantize_rows(x.data(), x_stride, rows, in, p.padded_in, a.data(), as.data());
+  k.gemm_int8(a.data(), rows, as.data(), p, y.data(), y_stride);
+  return y;
+}
+
+// The VNNI kernel's sums are exact int32 like every set's: its y must be the bits of every
+// plain set this CPU runs (the baseline's plain integer code and the AVX2 `vpmaddubsw`
+// kernel), on random shapes with every tail (rows past the 6-row and 96-row blocks,
+// channels past the 64-channel block, depths past the 256-input block) and at the extreme
+// lanes (every sum at ±depth·63·64).
+TEST(Precision, VnniInt8KernelGivesTheBitsOfEveryOtherSet) {
+  std::mt19937_64 rng(17);
+  std::vector<Isa> plain;
+  for (Isa isa : {Isa::baseline, Isa::avx2, Isa::avx512})
+    if (isa_supported(isa)) plain.push_back(isa);
+  const auto tables = extension_tables(true);
+  for (int trial = 0; trial < 24; ++trial) {
+    KIndex rows = 1 + KIndex(rng() % 110), in = 1 + KIndex(rng() % 600),
+           out = 1 + KIndex(rng() % 150);
+    if (trial == 0) rows = 97, in = 520, out = 80;  // every block with a tail
+    const KIndex x_stride = in + KIndex(rng() % 3), y_stride = out + KIndex(rng() % 3);
+    std::vector<float> w = random_floats(rng, std::size_t(out * in), -1, 1);
+    std::vector<float> x = random_floats(rng, std::size_t(rows * x_stride), -3, 3);
+    if (trial % 4 == 1) {  // the extreme lanes: ±1 everywhere (q = ±63 and ±64)
+      for (KIndex n = 0; n < out; ++n)
+        for (KIndex c = 0; c < in; ++c)
+          w[std::size_t(n * in + c)] = n % 3 == 0 ? 1.0f : n % 3 == 1 ? -1.0f : (c % 2 ? 1.0f : -1.0f);
+      for (KIndex r = 0; r < rows; ++r)
+        for (KIndex c = 0; c < in; ++c)
+          x[std::size_t(r * x_stride + c)] = r % 3 == 0 ? 1.0f : r % 3 == 1 ? -1.0f : (c % 4 < 2 ? 1.0f : -1.0f);
+    }
+    if (trial % 5 == 2) x[std::size_t(rng() % x.size())] = 40.0f;  // an outlier
+    const std::vector<float> y0 = random_floats(rng, std::size_t(rows * y_stride), -1, 1);
+    std::vector<float> want;
+    for (Isa isa : plain) {
+      const std::vector<float> y = int8_product(detail::plain_quant_kernels(isa), w, out, in, x,
+                                                x_stride, rows, y0, y_stride);
+      if (want.empty()) want = y;
+      ASSERT_EQ(std::memcmp(y.data(), want.data(), y.size() * sizeof(float)), 0)
+          << to_string(isa) << " vs " << to_string(plain.front()) << ", trial " << trial;
+    }
+    for (const ExtensionTable& e : tables) {
+      const std::vector<float> y = int8_product(e.table, w, out, in, x, x_stride, rows, y0, y_stride);
+      for (std::size_t i = 0; i < y.size(); ++i)
+        ASSERT_EQ(y[i], want[i]) << e.name << ", trial " << trial << " (" << rows << " x " << in
+                                 << " -> " << out << ") at " << KIndex(i) / y_stride << ", "
+                                 << KIndex(i) % y_stride;
+    }
+  }
+}
+
+// y0 + Σ_k bf16(x)·bf16(w) in double, and the bound on the kernel's distance from it:
+// (padded_in + 1) fp32 additions, each within 2⁻²⁴ of the running sum, so |y − want| ≤
+// (padded_in + 2)·2⁻²⁴·(|y0| + Σ|products|); `vdpbf16ps` reads bf16 denormals as zero
+// and flushes denormal results, which adds the products of denormal operands and
+// 2⁻¹²⁶ per addition.
+struct Bf16Oracle {
+  double want, bound;
+};
+// x and w already rounded (round_bf16).
+Bf16Oracle bf16_expected(const float* x, const float* w, KIndex in, float y0) {
+  double s = y0, mag = std::abs(double(y0)), flushed = 0;
+  for (KIndex k = 0; k < in; ++k) {
+    const float a = x[k], b = w[k];
+    const double p = double(a) * double(b);
+    s += p;
+    mag += std::abs(p);
+    if (std::fpclassify(a) == FP_SUBNORMAL || std::fpclassify(b) == FP_SUBNORMAL)
+      flushed += std::abs(p);
+  }
+  const double steps = double(in + in % 2 + 1);
+  return {s, (steps + 1) * std::ldexp(1.0, -24) * mag + flushed + steps * std::ldexp(1.0, -126)};
+}
+
+// y += bf16 product of x and w through table k (pack_bf16, to_bf16, gemm_bf16).
+std::vector<float> bf16_product(const detail::QuantKernels& k, const std::vector<float>& w,
+                                KIndex out, KIndex in, const std::vector<float>& x,
+                                KIndex x_stride, KIndex rows, std::vector<float> y,
+                                KIndex y_stride) {
+  std::vector<std::uint16_t, Eigen::aligned_allocator<std::uint16_t>> packed(
+      std::size_t(detail::packed_bf16_elems(out, in)));
+  const detail::PackedBf16 p = detail::pack_bf16(w.data(), out, in, packed.data());
+  EXPECT_EQ(p.padded_in % 2, 0);
+  std::vector<std::uint16_t> a(static_cast<std::size_t>(rows * p.padded_in), 0xffff);
+  k.to_bf16(x.data(), x_stride, rows, in, p.padded_in, a.data());
+  k.gemm_bf16(a.data(), rows, p, y.data(), y_stride);
+  return y;
+}
+
+float from_bf16_bits(std::uint16_t b) {
+  const std::uint32_t u = std::uint32_t(b) << 16;
+  float f;
+  std::memcpy(&f, &u, 4);
+  return f;
+}
+
+// The operands: to_bf16 (activations, per call) and pack_bf16 (weights, at configuration)
+// round as round_bf16 does, ties to even, NaN quiet, denormals kept, FLT_MAX to infinity.
+TEST(Precision, Bf16KernelOperandsAreRoundBf16sBits) {
+  std::mt19937_64 rng(19);
+  auto bits = [](std::uint32_t u) {
+    float f;
+    std::memcpy(&f, &u, 4);
+    return f;
+  };
+  std::vector<float> x = random_floats(rng, 61 * 3, -50, 50);
+  const float special[] = {bits(0x3f808000u), bits(0x3f818000u), bits(0x3f808001u), bits(0x7f7fffffu),
+                           bits(0x00008000u), bits(0x00018000u), bits(0x807f8000u), std::nanf(""),
+                           -std::numeric_limits<float>::infinity(), bits(0x7f800001u), -0.0f};
+  for (std::size_t i = 0; i < sizeof special / sizeof special[0]; ++i) x[i * 5] = special[i];
+  for (std::size_t i = 3; i < x.size(); i += 7) x[i] *= 1e-39f;  // subnormal
+  for (const ExtensionTable& e : extension_tables(false)) {
+    const KIndex rows = 3, cols = 59, stride = 61, padded = 60;
+    std::vector<std::uint16_t> a(std::size_t(rows * padded), 0xffff);
+    e.table.to_bf16(x.data(), stride, rows, cols, padded, a.data());
+    for (KIndex r = 0; r < rows; ++r) {
+      for (KIndex c = 0; c < cols; ++c) {
+        const float src = x[std::size_t(r * stride + c)], got = from_bf16_bits(a[std::size_t(r * padded + c)]);
+        const float want = round_bf16_of(src);
+        if (std::isnan(src)) {
+          EXPECT_TRUE(std::isnan(got)) << e.name << " at " << r << ", " << c;
+        } else {
+          ASSERT_EQ(std::memcmp(&got, &want, 4), 0)  // the sign of zero too
+              << e.name << " at " << r << ", " << c << ": " << src;
+        }
+      }
+      EXPECT_EQ(a[std::size_t(r * padded + cols)], 0) << e.name;  // depth padding
+    }
+  }
+  // The packed weights: [out/16][in/2][16][2], zero padding.
+  const KIndex out = 19, in = 7;
+  const std::vector<float> w(x.begin(), x.begin() + out * in);
+  std::vector<std::uint16_t, Eigen::aligned_allocator<std::uint16_t>> packed(
+      std::size_t(detail::packed_bf16_elems(out, in)));
+  ASSERT_EQ(KIndex(packed.size()), 32 * 8);
+  const detail::PackedBf16 p = detail::pack_bf16(w.data(), out, in, packed.data());
+  EXPECT_EQ(p.padded_out, 32);
+  EXPECT_EQ(p.padded_in, 8);
+  for (KIndex n = 0; n < p.padded_out; ++n)
+    for (KIndex k = 0; k < p.padded_in; ++k) {
+      const std::uint16_t b = packed[std::size_t(((n / 16 * 4 + k / 2) * 16 + n % 16) * 2 + k % 2)];
+      if (n >= out || k >= in) {
+        EXPECT_EQ(b, 0) << n << ", " << k;
+        continue;
+      }
+      const float src = w[std::size_t(n * in + k)], got = from_bf16_bits(b);
+      if (std::isnan(src)) {
+        EXPECT_TRUE(std::isnan(got));
+      } else {
+        const float want = round_bf16_of(src);
+        EXPECT_EQ(std::memcmp(&got, &want, 4), 0) << n << ", " << k << ": " << src;
+      }
+    }
+}
+
+TEST(Precision, Bf16KernelHandWorked) {
+  // x = [1 + 2⁻⁸ (a tie: rounds to 1), 2, −3], w = [[0.5, 0.25, 1], [−1, 1.5, 2 + 2⁻⁶]]:
+  // every product and sum exact in fp32, y = y0 + [0.5 + 0.5 − 3, −1 + 3 − 6.046875].
+  const std::vector<float> x{1.00390625f, 2.0f, -3.0f};
+  const std::vector<float> w{0.5f, 0.25f, 1.0f, -1.0f, 1.5f, 2.015625f};
+  for (const ExtensionTable& e : extension_tables(false)) {
+    const std::vector<float> y = bf16_product(e.table, w, 2, 3, x, 3, 1, {1.0f, 10.0f, 7.0f}, 3);
+    EXPECT_EQ(y[0], 1.0f - 2.0f) << e.name;
+    EXPECT_EQ(y[1], 10.0f - 4.046875f) << e.name;
+    EXPECT_EQ(y[2], 7.0f) << e.name;  // the stride's gap is not written
+    // A NaN input makes its row NaN and leaves the other rows alone.
+    const std::vector<float> x2{1.0f, std::nanf(""), 0.0f, 1.0f, 1.0f, 1.0f};
+    const std::vector<float> y2 = bf16_product(e.table, w, 2, 3, x2, 3, 2, {0, 0, 0, 0}, 2);
+    EXPECT_TRUE(std::isnan(y2[0]) && std::isnan(y2[1])) << e.name;
+    EXPECT_EQ(y2[2], 1.75f) << e.name;
+    EXPECT_EQ(y2[3], 2.515625f) << e.name;
+  }
+}
+
+// The bf16 kernel against the double-precision oracle of its rounded operands, within the
+// bound above, on random shapes with every tail (6-row, 96-row, 64-channel and 128-input
+// blocks, odd depths); an exact sum where the bound is 0.
+TEST(Precision, Bf16KernelAgreesWithTheOracleOfItsRoundedOperands) {
+  std::mt19937_64 rng(23);
+  for (const ExtensionTable& e : extension_tables(false)) {
+    double worst = 0;
+    for (int trial = 0; trial < 24; ++trial) {
+      KIndex rows = 1 + KIndex(rng() % 110), in = 1 + KIndex(rng() % 400),
+             out = 1 + KIndex(rng() % 150);
+      if (trial == 0) rows = 97, in = 301, out = 80;
+      const KIndex x_stride = in + KIndex(rng() % 3), y_stride = out + KIndex(rng() % 3);
+      const std::vector<float> w = random_floats(rng, std::size_t(out * in), -1, 1);
+      std::vector<float> x = random_floats(rng, std::size_t(rows * x_stride), -3, 3);
+      if (trial % 6 == 3)
+        for (std::size_t i = 0; i < x.size(); i += 5) x[i] *= 1e-38f;  // tiny and subnormal
+      const std::vector<float> y0 = random_floats(rng, std::size_t(rows * y_stride), -1, 1);
+      const std::vector<float> y = bf16_product(e.table, w, out, in, x, x_stride, rows, y0, y_stride);
+      std::vector<float> xr(x.size()), wr(w.size());
+      detail::quant_kernels().round_bf16(x.data(), 1, 1, KIndex(x.size()), xr.data(), 1);
+      detail::quant_kernels().round_bf16(w.data(), 1, 1, KIndex(w.size()), wr.data(), 1);
+      for (KIndex m = 0; m < rows; ++m) {
+        for (KIndex n = 0; n < out; ++n) {
+          const float got = y[std::size_t(m * y_stride + n)];
+          const Bf16Oracle o = bf16_expected(xr.data() + m * x_stride, wr.data() + n * in, in,
+                                             y0[std::size_t(m * y_stride + n)]);
+          const double err = std::abs(double(got) - o.want);
+          ASSERT_LE(err, o.bound) << e.name << ", trial " << trial << " (" << rows << " x " << in
+                                  << " -> " << out << ") at " << m << ", " << n;
+          worst = std::max(worst, err / o.bound);
+        }
+        for (KIndex n = out; n < y_stride; ++n)  // the stride's gap is not written
+          ASSERT_EQ(y[std::size_t(m * y_stride + n)], y0[std::size_t(m * y_stride + n)]);
+      }
+    }
+    EXPECT_GT(worst, 0.0) << e.name;  // it did round: not the oracle's double sums
+    // Small integers (bf16 already): every partial sum exact, so exactly the oracle's.
+    const KIndex rows = 7, in = 300, out = 70;
+    std::vector<float> w(std::size_t(out * in)), x(std::size_t(rows * in));
+    for (float& v : w) v = float(int(rng() % 9) - 4);
+    for (float& v : x) v = float(int(rng() % 7) - 3);
+    const std::vector<float> y =
+        bf16_product(e.table, w, out, in, x, in, rows, std::vector<float>(std::size_t(rows * out)), out);
+    for (KIndex m = 0; m < rows; ++m)
+      for (KIndex n = 0; n < out; ++n)
+        ASSERT_EQ(double(y[std::size_t(m * out + n)]),
+                  bf16_expected(x.data() + m * in, w.data() + n * in, in, 0.0f).want)
+            << e.name << " at " << m << ", " << n;
+  }
+}
+
 // The heads' forward pass in each precision: near the fp32 logits, and in bf16 equal to
 // the fp32 pass on bf16-rounded inputs and weights.
 TEST(Precision, MlpForwardInEachPrecision) {
@@ -390,7 +692,9 @@ TEST(Precision, KeptTokensStayWithinTheBoundAtPi0) {
 TEST(Precision, FallsBackToFp32WhereTheSetRunsItSlower) {
   const bool int8_fast = active_isa() != Isa::baseline;
   EXPECT_EQ(running_head_precision(HeadPrecision::fp32), HeadPrecision::fp32);
-  EXPECT_EQ(running_head_precision(HeadPrecision::bf16), HeadPrecision::fp32);  // no set has one
+  // bf16 runs where the table has the vdpbf16ps kernel (AVX-512 BF16 CPUs).
+  EXPECT_EQ(running_head_precision(HeadPrecision::bf16),
+            detail::quant_kernels().gemm_bf16 != nullptr ? HeadPrecision::bf16 : HeadPrecision::fp32);
   EXPECT_EQ(running_head_precision(HeadPrecision::int8),
             int8_fast ? HeadPrecision::int8 : HeadPrecision::fp32)
       << to_string(active_isa());
@@ -427,6 +731,84 @@ TEST(Precision, FallsBackToFp32WhereTheSetRunsItSlower) {
       EXPECT_EQ(a.intra, f.intra) << to_string(p);
     }
     EXPECT_NE(f.intra, ref.intra) << to_string(p);
+  }
+}
+
+// Both extensions laid over the active set's table (as qgemm_dispatch.cpp does on the
+// AVX-512 set): the CPU's own where it has either instruction set, and the emulated build.
+std::vector<ExtensionTable> extended_tables() {
+  std::vector<ExtensionTable> out;
+  const detail::QuantKernels& base = detail::quant_kernels();
+  if (detail::vnni_int8_kernels() != nullptr || detail::bf16_kernels() != nullptr) {
+    detail::QuantKernels k = base;
+    if (const detail::QuantKernels* v = detail::vnni_int8_kernels())
+      k = detail::extend_quant_kernels(k, *v);
+    if (const detail::QuantKernels* b = detail::bf16_kernels())
+      k = detail::extend_quant_kernels(k, *b);
+    out.push_back({"native", k});
+  }
+#if BFA_TEST_QGEMM_EMULATED
+  if (isa_supported(Isa::avx2))
+    out.push_back(
+        {"emulated", detail::extend_quant_kernels(base, kernels::avx512x_emulated::quant_table)});
+#endif
+  return out;
+}
+
+// A Pruner on the extension kernels (detail::set_quant_kernels, before configuration):
+// bf16 runs without being forced, and Pruner::head_precision says so; its kept tokens stay
+// within the bf16 bound of fp32's, its scores are not fp32's; int8's selection is the
+// plain set's, bit for bit.
+TEST(Precision, PrunerRunsTheExtensionKernels) {
+  struct Restore {
+    ~Restore() { detail::set_quant_kernels(nullptr); }
+  } restore;
+  const ViewLayout layout = ViewLayout::uniform(2, 8, 8);
+  const Index D = 256;
+  const auto heads = Heads<float>::random(D, 2, D, {64}, {16}, Activation::gelu, 6);
+  PrunerOptions o;
+  o.selection.alpha = {0.3, 0.2};
+  Pruner<float> fp32(heads, layout, o);
+  o.head_precision = HeadPrecision::int8;
+  o.force_head_precision = true;  // int8 on the baseline set too
+  Pruner<float> int8_plain(heads, layout, o);
+  std::mt19937_64 rng(31);
+  std::vector<std::vector<float>> obs;
+  for (int i = 0; i < 4; ++i)
+    obs.push_back(random_floats(rng, std::size_t(layout.num_tokens() * D), -1, 1));
+  auto map = [&](const std::vector<float>& v) {
+    return TokenMap<float>(v.data(), layout.num_tokens(), D, D);
+  };
+  const Index K = fp32.output_size();
+  for (ExtensionTable& e : extended_tables()) {
+    detail::set_quant_kernels(&e.table);
+    ASSERT_EQ(&detail::quant_kernels(), &e.table);
+    EXPECT_EQ(running_head_precision(HeadPrecision::bf16), HeadPrecision::bf16) << e.name;
+    PrunerOptions ob;
+    ob.selection.alpha = o.selection.alpha;
+    ob.head_precision = HeadPrecision::bf16;
+    Pruner<float> bf16(heads, layout, ob);
+    EXPECT_EQ(bf16.head_precision(), HeadPrecision::bf16) << e.name;
+    Pruner<float> int8(heads, layout, o);
+    ASSERT_EQ(int8.head_precision(), HeadPrecision::int8);
+    Index differ = 0;
+    bool scores_differ = false;
+    for (const std::vector<float>& v : obs) {
+      const Selection ref = fp32.select(map(v));
+      const Selection b = bf16.select(map(v));
+      scores_differ = scores_differ || b.intra != ref.intra;
+      Index same = 0;
+      for (Index t : b.kept) same += std::binary_search(ref.kept.begin(), ref.kept.end(), t);
+      differ += K - same;
+      const Selection q = int8.select(map(v));
+      const Selection qp = int8_plain.select(map(v));
+      EXPECT_EQ(q.intra, qp.intra) << e.name;
+      EXPECT_EQ(q.inter, qp.inter) << e.name;
+      EXPECT_EQ(q.kept, qp.kept) << e.name;
+    }
+    EXPECT_LE(differ, Index(obs.size())) << e.name << ", K = " << K;  // bf16: mean ≤ 1
+    EXPECT_TRUE(scores_differ) << e.name;
+    detail::set_quant_kernels(nullptr);
   }
 }
 

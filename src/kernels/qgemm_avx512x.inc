@@ -3,8 +3,9 @@
 // only their own entries are set, and qgemm_dispatch.cpp lays them over the AVX-512 table
 // where the CPU has the instructions. src/kernels/qgemm_kernels_avx512{vnni,bf16}.cpp
 // define BFA_KERNEL_ISA and one of BFA_QGEMM_VNNI / BFA_QGEMM_BF16, and only they are
-// compiled with -mavx512vnni / -mavx512bf16. The isolation rules of kernels_impl.inc hold
-// here too (no standard-library templates, everything in bfa::kernels::<set>).
+// compiled with -mavx512vnni / -mavx512bf16; the tests' emulated build (BFA_QGEMM_SIMDE)
+// defines both. The isolation rules of kernels_impl.inc hold here too (no standard-library
+// templates, everything in bfa::kernels::<set>).
 //
 // Only intrinsics that SIMDe also provides are used in the vector code (the 512-bit loads,
 // stores, integer adds, broadcasts, the two dot products and float adds), so that the same
@@ -28,7 +29,8 @@
 //   channel blocks.
 #include "bfa/detail/quant.hpp"
 
-#if defined(BFA_QGEMM_SIMDE)
+#if defined(BFA_QGEMM_SIMDE)  // emulated, for tests (the AVX-512 names map to SIMDe's)
+#define SIMDE_ENABLE_NATIVE_ALIASES
 #include <simde/x86/avx512.h>
 #else
 #include <immintrin.h>
@@ -272,14 +274,24 @@ void gemm_bf16(const std::uint16_t* a, KIndex rows, const PackedBf16& w, float* 
 }  // namespace
 
 extern const detail::QuantKernels quant_table;
+const detail::QuantKernels quant_table = {
+    ::bfa::Isa::avx512,
+    nullptr,
 #if defined(BFA_QGEMM_VNNI)
-const detail::QuantKernels quant_table = {
-    ::bfa::Isa::avx512, nullptr, &gemm_int8, nullptr, 16, nullptr, nullptr,
-    "vpdpbusd (AVX-512 VNNI), 6 rows x 64 channels", nullptr};
+    &gemm_int8,
 #else
-const detail::QuantKernels quant_table = {
-    ::bfa::Isa::avx512, nullptr, nullptr, nullptr, 8, &to_bf16, &gemm_bf16,
-    nullptr, "vdpbf16ps (AVX-512 BF16), 6 rows x 64 channels"};
+    nullptr,
 #endif
+    nullptr,
+    16,
+#if defined(BFA_QGEMM_BF16)
+    &to_bf16,
+    &gemm_bf16,
+#else
+    nullptr,
+    nullptr,
+#endif
+    "vpdpbusd (AVX-512 VNNI), 6 rows x 64 channels",
+    "vdpbf16ps (AVX-512 BF16), 6 rows x 64 channels"};
 
 }  // namespace bfa::kernels::BFA_KERNEL_ISA

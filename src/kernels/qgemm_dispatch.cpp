@@ -64,7 +64,7 @@ bool cpu_has_bf16() noexcept {
 }
 
 QuantKernels avx512_table() noexcept {
-  QuantKernels k = named(kernels::avx512::quant_table, "vpmaddubsw (AVX2), 3 rows x 16 channels");
+  QuantKernels k = plain_quant_kernels(Isa::avx512);
   if (const QuantKernels* v = vnni_int8_kernels()) k = extend_quant_kernels(k, *v);
   if (const QuantKernels* b = bf16_kernels()) k = extend_quant_kernels(k, *b);
   return k;
@@ -108,10 +108,22 @@ void set_quant_kernels(const QuantKernels* k) noexcept {
 
 const QuantKernels& quant_kernels() {
   if (const QuantKernels* k = g_quant_forced.load(std::memory_order_acquire)) return *k;
-  switch (kernels().isa) {
+  const Isa isa = kernels().isa;
+#if BFA_X86_KERNELS
+  if (isa == Isa::avx512) {
+    static const QuantKernels t = avx512_table();
+    return t;
+  }
+#endif
+  return plain_quant_kernels(isa);
+}
+
+const QuantKernels& plain_quant_kernels(Isa isa) noexcept {
+  switch (isa) {
 #if BFA_X86_KERNELS
     case Isa::avx512: {
-      static const QuantKernels t = avx512_table();
+      static const QuantKernels t =
+          named(kernels::avx512::quant_table, "vpmaddubsw (AVX2), 3 rows x 16 channels");
       return t;
     }
     case Isa::avx2: {

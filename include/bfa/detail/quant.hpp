@@ -109,6 +109,10 @@ struct QuantKernels {
 /// BF16 kernels where the CPU has those instructions; or the table set_quant_kernels gave.
 const QuantKernels& quant_kernels();
 
+/// A set's own table, without the VNNI / BF16 extensions (tests compare with it). The
+/// caller checks that the CPU runs `isa` (isa_supported).
+const QuantKernels& plain_quant_kernels(Isa isa) noexcept;
+
 /// The extension tables of the AVX-512 VNNI int8 kernel and of the AVX-512 BF16 kernels
 /// (only their own entries set), or nullptr where this build or CPU lacks the instructions.
 const QuantKernels* vnni_int8_kernels() noexcept;
