@@ -56,22 +56,6 @@ target_link_libraries(bfa_viz_tests PRIVATE bfa::viz PNG::PNG)
 bfa_add_test(bfa_core_tests
   tensor_test.cpp mlp_test.cpp heads_test.cpp spatial_weighting_test.cpp selection_test.cpp
   pruner_test.cpp limits_test.cpp dispatch_test.cpp precision_test.cpp)
-# The AVX-512 VNNI / BF16 head kernels built for emulation (SIMDe, header-only), so that
-# precision_test and alloc_test run them on CPUs without the instructions; one object for
-# both executables. Needs an x86 CPU with AVX2 at run time (the tests check).
-find_path(BFA_SIMDE_INCLUDE simde/x86/avx512.h)
-if(BFA_SIMDE_INCLUDE AND CMAKE_SYSTEM_PROCESSOR MATCHES "^(x86_64|AMD64|amd64)$" AND
-   CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
-  add_library(bfa_qgemm_emulated OBJECT qgemm_emulated.cpp)
-  target_include_directories(bfa_qgemm_emulated PRIVATE ${PROJECT_SOURCE_DIR}/include
-                                                        ${BFA_SIMDE_INCLUDE})
-  target_compile_features(bfa_qgemm_emulated PRIVATE cxx_std_17)
-  target_compile_options(bfa_qgemm_emulated PRIVATE -mavx2 -mfma -ffp-contract=off -Wno-psabi)
-  target_link_libraries(bfa_qgemm_emulated PRIVATE bfa_project_options)
-  set(bfa_qgemm_emulated_objects $<TARGET_OBJECTS:bfa_qgemm_emulated>)
-  target_sources(bfa_core_tests PRIVATE ${bfa_qgemm_emulated_objects})
-  target_compile_definitions(bfa_core_tests PRIVATE BFA_TEST_QGEMM_EMULATED=1)
-endif()
 # The thread-safety contract. Header-only (its own instantiations), so that the tsan
 # preset builds this one file and not the library.
 add_executable(bfa_concurrency_tests concurrency_test.cpp $<TARGET_OBJECTS:bfa_kernels>)
@@ -86,22 +70,52 @@ foreach(isa baseline avx2)
   gtest_discover_tests(bfa_core_tests DISCOVERY_MODE PRE_TEST TEST_PREFIX "${isa}."
     PROPERTIES ENVIRONMENT "BFA_ISA=${isa};BFA_TEST_TMP=${CMAKE_CURRENT_BINARY_DIR}/tmp")
 endforeach()
-# The per-instruction-set kernel objects define nothing another object could share.
-if(CMAKE_NM)
-  add_test(NAME kernels.objects_are_isolated
-           COMMAND ${CMAKE_COMMAND} -DNM=${CMAKE_NM} "-DOBJECTS=$<TARGET_OBJECTS:bfa_kernels>"
-                   -P ${CMAKE_CURRENT_SOURCE_DIR}/cmake/check_kernel_objects.cmake)
-endif()
 # Its own executable: it replaces the C allocator to count allocations.
 bfa_add_test(bfa_alloc_tests alloc_test.cpp)
-if(TARGET bfa_qgemm_emulated)
-  target_sources(bfa_alloc_tests PRIVATE ${bfa_qgemm_emulated_objects})
-  target_compile_definitions(bfa_alloc_tests PRIVATE BFA_TEST_QGEMM_EMULATED=1)
-endif()
 foreach(isa baseline avx2)
   gtest_discover_tests(bfa_alloc_tests DISCOVERY_MODE PRE_TEST TEST_PREFIX "${isa}."
     PROPERTIES ENVIRONMENT "BFA_ISA=${isa}")
 endforeach()
+# The AVX-512 kernels run on any x86-64 CPU with AVX2 + FMA, emulated (SIMDe builds their
+# _mm512 operations from AVX2: cmake/BfaEmulatedKernels.cmake, src/kernels/kernel_isa.hpp),
+# for their bits and kept indices. The emulated tables go into the core and allocation
+# suites: the dispatch tests compare them with every native set, and each suite runs once
+# more on them in full (avx512emu.*, BFA_TEST_KERNELS=avx512emu: Selector,
+# SpatialWeighting, Pruner, the int8 and bf16 heads against their oracles).
+include(BfaEmulatedKernels)
+bfa_add_emulated_kernels(bfa_kernels_avx512emu emulated/kernels_avx512emu.cpp
+                         emulated/qgemm_kernels_avx512emu.cpp FEATURES AVX512)
+# The VNNI int8 and BF16 head kernels (src/kernels/qgemm_avx512x.inc), emulated in one
+# extension table; precision_test compares them with every set and with their oracles.
+bfa_add_emulated_kernels(bfa_kernels_avx512xemu emulated/qgemm_kernels_avx512xemu.cpp
+                         FEATURES AVX512 AVX512_VNNI AVX512_BF16)
+set(bfa_kernel_objects_checked $<TARGET_OBJECTS:bfa_kernels>)
+if(TARGET bfa_kernels_avx512emu)
+  foreach(t bfa_core_tests bfa_alloc_tests)
+    target_sources(${t} PRIVATE $<TARGET_OBJECTS:bfa_kernels_avx512emu>
+                                $<TARGET_OBJECTS:bfa_kernels_avx512xemu>)
+    target_compile_definitions(${t} PRIVATE BFA_TEST_AVX512EMU=1)
+    gtest_discover_tests(${t} DISCOVERY_MODE PRE_TEST TEST_PREFIX "avx512emu."
+      PROPERTIES ENVIRONMENT
+        "BFA_TEST_KERNELS=avx512emu;BFA_TEST_TMP=${CMAKE_CURRENT_BINARY_DIR}/tmp")
+  endforeach()
+  list(APPEND bfa_kernel_objects_checked $<TARGET_OBJECTS:bfa_kernels_avx512emu>
+                                         $<TARGET_OBJECTS:bfa_kernels_avx512xemu>)
+else()
+  message(STATUS "bfa: SIMDe not found (Debian libsimde-dev) or not x86-64 GCC/Clang: "
+                 "the emulated AVX-512 kernel tests are skipped")
+  add_test(NAME avx512emu.skipped
+           COMMAND ${CMAKE_COMMAND} -E echo
+                   "skipped: the emulated AVX-512 kernels need SIMDe (libsimde-dev, scripts/install-deps.sh)")
+  set_tests_properties(avx512emu.skipped PROPERTIES SKIP_REGULAR_EXPRESSION "skipped:")
+endif()
+# The per-instruction-set kernel objects (the emulated ones too) define nothing another
+# object could share.
+if(CMAKE_NM)
+  add_test(NAME kernels.objects_are_isolated
+           COMMAND ${CMAKE_COMMAND} -DNM=${CMAKE_NM} "-DOBJECTS=${bfa_kernel_objects_checked}"
+                   -P ${CMAKE_CURRENT_SOURCE_DIR}/cmake/check_kernel_objects.cmake)
+endif()
 bfa_add_test(bfa_annotate_tests annotate_test.cpp)
 bfa_add_test(bfa_train_tests train_test.cpp)
 bfa_add_test(bfa_weights_tests weights_test.cpp)

@@ -7,6 +7,8 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
+#include <cstring>
 #include <vector>
 
 #include "alloc_counter.hpp"
@@ -15,11 +17,6 @@
 #include "isa_environment.hpp"
 
 namespace bfa {
-#if BFA_TEST_QGEMM_EMULATED
-namespace kernels::avx512x_emulated {  // tests/qgemm_emulated.cpp
-extern const detail::QuantKernels quant_table;
-}
-#endif
 namespace {
 
 using testing::allocations_in;
@@ -89,19 +86,20 @@ TEST(Allocations, ReducedPrecisionPruneDoesNotAllocate) {
   }
 }
 
-#if BFA_TEST_QGEMM_EMULATED
-// The AVX-512 VNNI int8 and BF16 kernels, built for emulation (tests/qgemm_emulated.cpp)
-// and laid over the active set's table: their packed weights and the bf16 activations'
-// scratch are made at configuration, their partial sums live on the stack. (Where the CPU
-// has the instructions, the test above runs its own kernels on the AVX-512 set.)
+#if BFA_TEST_AVX512EMU
+// The AVX-512 VNNI int8 and BF16 kernels, emulated (the avx512xemu set,
+// isa_environment.hpp): their packed weights and the bf16 activations' scratch are made at
+// configuration, their partial sums live on the stack. (Where the CPU has the
+// instructions, the test above runs its own kernels on the AVX-512 set.)
 TEST(Allocations, ExtensionKernelsDoNotAllocate) {
   if (!isa_supported(Isa::avx2)) GTEST_SKIP() << "the emulated kernels need AVX2";
-  struct Restore {
-    ~Restore() { detail::set_quant_kernels(nullptr); }
-  } restore;
-  const detail::QuantKernels table =
-      detail::extend_quant_kernels(detail::quant_kernels(), kernels::avx512x_emulated::quant_table);
-  detail::set_quant_kernels(&table);
+  const std::vector<testing::KernelSet> sets = testing::emulated_kernel_sets();
+  const auto set = std::find_if(sets.begin(), sets.end(), [](const testing::KernelSet& k) {
+    return std::strcmp(k.name, "avx512xemu") == 0;
+  });
+  ASSERT_NE(set, sets.end());
+  const testing::ForcedSet forced(*set);
+  ASSERT_NE(detail::quant_kernels().gemm_bf16, nullptr);
   const ViewLayout layout = ViewLayout::uniform(2, 6, 6);
   const Index D = 136, B = 2;
   const auto heads = Heads<float>::random(D, 2, D, {70}, {20}, Activation::gelu, 5);

@@ -10,10 +10,12 @@
 #include <random>
 #include <vector>
 
+#include "bfa/detail/kernel_override.hpp"
 #include "bfa/detail/quant.hpp"
 #include "bfa/heads.hpp"
 #include "bfa/mlp.hpp"
 #include "bfa/pruner.hpp"
+#include "isa_environment.hpp"
 
 // The reduced-precision heads (precision.hpp, detail/quant.hpp): the kernels against a
 // naive oracle of their formulas on random shapes, hand-worked cases, and what the
@@ -21,11 +23,6 @@
 // (BFA_ISA), and every set must give the oracle's bits.
 
 namespace bfa {
-#if BFA_TEST_QGEMM_EMULATED
-namespace kernels::avx512x_emulated {  // tests/qgemm_emulated.cpp
-extern const detail::QuantKernels quant_table;
-}
-#endif
 namespace {
 
 using detail::KIndex;
@@ -299,41 +296,48 @@ float round_bf16_of(float x) {
   return y;
 }
 
-// The builds of these kernels this binary can run: the CPU's own, where it has the instructions,
-// and the emulated build (tests/qgemm_emulated.cpp, SIMDe over AVX2), where SIMDe was
-// found; each laid over the active set's table as qgemm_dispatch.cpp does.
+// The builds of these kernels this binary can run: the CPU's own, where it has the
+// instructions (laid over the active set's table), and the emulated build
+// (tests/emulated/qgemm_kernels_avx512xemu.cpp, SIMDe over AVX2: the avx512xemu set of
+// isa_environment.hpp), where SIMDe was found and the CPU has AVX2.
 struct ExtensionTable {
   const char* name;
   detail::QuantKernels table;
 };
 
+const testing::KernelSet* emulated_extended_set() {
+  static const std::vector<testing::KernelSet> sets = testing::emulated_kernel_sets();
+  for (const testing::KernelSet& k : sets)
+    if (std::strcmp(k.name, "avx512xemu") == 0 && isa_supported(Isa::avx2)) return &k;
+  return nullptr;
+}
+
 std::vector<ExtensionTable> extension_tables(bool int8) {
   std::vector<ExtensionTable> out;
-  const detail::QuantKernels& base = detail::quant_kernels();
   if (const detail::QuantKernels* native =
           int8 ? detail::vnni_int8_kernels() : detail::bf16_kernels())
-    out.push_back({"native", detail::extend_quant_kernels(base, *native)});
-#if BFA_TEST_QGEMM_EMULATED
-  if (isa_supported(Isa::avx2))
-    out.push_back(
-        {"emulated", detail::extend_quant_kernels(base, kernels::avx512x_emulated::quant_table)});
-#endif
+    out.push_back({"native", detail::extend_quant_kernels(detail::quant_kernels(), *native)});
+  if (const testing::KernelSet* e = emulated_extended_set()) out.push_back({"emulated", *e->quant});
   return out;
 }
 
 TEST(Precision, TheExtensionKernelsAreTested) {
-#if BFA_TEST_QGEMM_EMULATED
+#if BFA_TEST_AVX512EMU
   if (isa_supported(Isa::avx2)) {
+    ASSERT_NE(emulated_extended_set(), nullptr);
     EXPECT_FALSE(extension_tables(true).empty());
     EXPECT_FALSE(extension_tables(false).empty());
   }
 #endif
-  // Where the CPU has the instructions, the AVX-512 set runs them.
-  const bool avx512 = active_isa() == Isa::avx512;
-  EXPECT_EQ(detail::quant_kernels().int8_panel,
-            avx512 && detail::vnni_int8_kernels() != nullptr ? 16 : 8);
-  EXPECT_EQ(detail::quant_kernels().gemm_bf16 != nullptr,
-            avx512 && detail::bf16_kernels() != nullptr);
+  // Where the CPU has the instructions, the AVX-512 set runs them (the library's own
+  // tables; a run on an emulated set has that set's).
+  if (detail::used_quant_kernels() == nullptr) {
+    const bool avx512 = active_isa() == Isa::avx512;
+    EXPECT_EQ(detail::quant_kernels().int8_panel,
+              avx512 && detail::vnni_int8_kernels() != nullptr ? 16 : 8);
+    EXPECT_EQ(detail::quant_kernels().gemm_bf16 != nullptr,
+              avx512 && detail::bf16_kernels() != nullptr);
+  }
   for (const ExtensionTable& e : extension_tables(true)) {
     EXPECT_EQ(e.table.int8_panel, 16) << e.name;
     EXPECT_NE(std::string(e.table.int8_kernel).find("vpdpbusd"), std::string::npos) << e.name;
@@ -734,35 +738,17 @@ TEST(Precision, FallsBackToFp32WhereTheSetRunsItSlower) {
   }
 }
 
-// Both extensions laid over the active set's table (as qgemm_dispatch.cpp does on the
-// AVX-512 set): the CPU's own where it has either instruction set, and the emulated build.
-std::vector<ExtensionTable> extended_tables() {
-  std::vector<ExtensionTable> out;
-  const detail::QuantKernels& base = detail::quant_kernels();
-  if (detail::vnni_int8_kernels() != nullptr || detail::bf16_kernels() != nullptr) {
-    detail::QuantKernels k = base;
-    if (const detail::QuantKernels* v = detail::vnni_int8_kernels())
-      k = detail::extend_quant_kernels(k, *v);
-    if (const detail::QuantKernels* b = detail::bf16_kernels())
-      k = detail::extend_quant_kernels(k, *b);
-    out.push_back({"native", k});
-  }
-#if BFA_TEST_QGEMM_EMULATED
-  if (isa_supported(Isa::avx2))
-    out.push_back(
-        {"emulated", detail::extend_quant_kernels(base, kernels::avx512x_emulated::quant_table)});
-#endif
-  return out;
-}
-
-// A Pruner on the extension kernels (detail::set_quant_kernels, before configuration):
-// bf16 runs without being forced, and Pruner::head_precision says so; its kept tokens stay
-// within the bf16 bound of fp32's, its scores are not fp32's; int8's selection is the
-// plain set's, bit for bit.
+// A Pruner on the extension kernels (chosen before configuration): the CPU's own AVX-512
+// set where it has both instruction sets, and the emulated avx512xemu set. bf16 runs
+// without being forced, and Pruner::head_precision says so; its kept tokens stay within
+// the bf16 bound of fp32's, its scores are not fp32's; int8's selection is the plain
+// set's, bit for bit.
 TEST(Precision, PrunerRunsTheExtensionKernels) {
-  struct Restore {
-    ~Restore() { detail::set_quant_kernels(nullptr); }
-  } restore;
+  std::vector<testing::KernelSet> sets;
+  if (isa_supported(Isa::avx512) && detail::vnni_int8_kernels() != nullptr &&
+      detail::bf16_kernels() != nullptr)
+    sets.push_back({"avx512", Isa::avx512});
+  if (const testing::KernelSet* e = emulated_extended_set()) sets.push_back(*e);
   const ViewLayout layout = ViewLayout::uniform(2, 8, 8);
   const Index D = 256;
   const auto heads = Heads<float>::random(D, 2, D, {64}, {16}, Activation::gelu, 6);
@@ -780,9 +766,10 @@ TEST(Precision, PrunerRunsTheExtensionKernels) {
     return TokenMap<float>(v.data(), layout.num_tokens(), D, D);
   };
   const Index K = fp32.output_size();
-  for (ExtensionTable& e : extended_tables()) {
-    detail::set_quant_kernels(&e.table);
-    ASSERT_EQ(&detail::quant_kernels(), &e.table);
+  for (const testing::KernelSet& e : sets) {
+    const testing::ForcedSet forced(e);
+    ASSERT_NE(detail::quant_kernels().gemm_bf16, nullptr) << e.name;
+    ASSERT_EQ(detail::quant_kernels().int8_panel, 16) << e.name;
     EXPECT_EQ(running_head_precision(HeadPrecision::bf16), HeadPrecision::bf16) << e.name;
     PrunerOptions ob;
     ob.selection.alpha = o.selection.alpha;
@@ -808,7 +795,6 @@ TEST(Precision, PrunerRunsTheExtensionKernels) {
     }
     EXPECT_LE(differ, Index(obs.size())) << e.name << ", K = " << K;  // bf16: mean ≤ 1
     EXPECT_TRUE(scores_differ) << e.name;
-    detail::set_quant_kernels(nullptr);
   }
 }
 

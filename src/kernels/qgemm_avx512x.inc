@@ -2,10 +2,11 @@
 // (`vdpbf16ps`, bf16), as extension tables of the AVX-512 set (include/bfa/detail/quant.hpp):
 // only their own entries are set, and qgemm_dispatch.cpp lays them over the AVX-512 table
 // where the CPU has the instructions. src/kernels/qgemm_kernels_avx512{vnni,bf16}.cpp
-// define BFA_KERNEL_ISA and one of BFA_QGEMM_VNNI / BFA_QGEMM_BF16, and only they are
-// compiled with -mavx512vnni / -mavx512bf16; the tests' emulated build (BFA_QGEMM_SIMDE)
-// defines both. The isolation rules of kernels_impl.inc hold here too (no standard-library
-// templates, everything in bfa::kernels::<set>).
+// define BFA_KERNEL_ISA and are the only files compiled with -mavx512vnni / -mavx512bf16:
+// each builds the kernel its flags allow (BFA_KERNEL_AVX512_VNNI / _BF16, kernel_isa.hpp);
+// the tests' emulated build (tests/emulated/qgemm_kernels_avx512xemu.cpp) builds both.
+// The isolation rules of kernels_impl.inc hold here too (no standard-library templates,
+// everything in bfa::kernels::<set>).
 //
 // Only intrinsics that SIMDe also provides are used in the vector code (the 512-bit loads,
 // stores, integer adds, broadcasts, the two dot products and float adds), so that the same
@@ -28,12 +29,10 @@
 //   all the weights (295 KB int8, 590 KB bf16 at 1152 x 256) stay in L2 across the
 //   channel blocks.
 #include "bfa/detail/quant.hpp"
+#include "kernel_isa.hpp"  // BFA_KERNEL_AVX512_* and the intrinsics (native or emulated)
 
-#if defined(BFA_QGEMM_SIMDE)  // emulated, for tests (the AVX-512 names map to SIMDe's)
-#define SIMDE_ENABLE_NATIVE_ALIASES
-#include <simde/x86/avx512.h>
-#else
-#include <immintrin.h>
+#if !BFA_KERNEL_AVX512_VNNI && !BFA_KERNEL_AVX512_BF16
+#error "qgemm_avx512x.inc: compile with -mavx512vnni or -mavx512bf16 (or emulated)"
 #endif
 
 namespace bfa::kernels::BFA_KERNEL_ISA {
@@ -53,7 +52,7 @@ constexpr KIndex kSteps = 64;  // depth steps per depth block (of 4 inputs int8,
 constexpr KIndex kMb = 96;     // rows per row block
 constexpr KIndex kNb = kNp * 16;
 
-#if defined(BFA_QGEMM_VNNI)
+#if BFA_KERNEL_AVX512_VNNI
 using detail::PackedInt8;
 
 // y[n0 + j] += (float(sums[j] − comp) · scale) · a_scale for the columns below w.out: the
@@ -145,9 +144,9 @@ void gemm_int8(const std::uint8_t* a, KIndex rows, const float* a_scale, const P
     }
   }
 }
-#endif  // BFA_QGEMM_VNNI
+#endif  // BFA_KERNEL_AVX512_VNNI
 
-#if defined(BFA_QGEMM_BF16)
+#if BFA_KERNEL_AVX512_BF16
 using detail::PackedBf16;
 
 // The bf16 bits of x, rounded to nearest even; NaN quiet and NaN (round_bf16's rule).
@@ -269,7 +268,7 @@ void gemm_bf16(const std::uint16_t* a, KIndex rows, const PackedBf16& w, float* 
     }
   }
 }
-#endif  // BFA_QGEMM_BF16
+#endif  // BFA_KERNEL_AVX512_BF16
 
 }  // namespace
 
@@ -277,14 +276,14 @@ extern const detail::QuantKernels quant_table;
 const detail::QuantKernels quant_table = {
     ::bfa::Isa::avx512,
     nullptr,
-#if defined(BFA_QGEMM_VNNI)
+#if BFA_KERNEL_AVX512_VNNI
     &gemm_int8,
 #else
     nullptr,
 #endif
     nullptr,
     16,
-#if defined(BFA_QGEMM_BF16)
+#if BFA_KERNEL_AVX512_BF16
     &to_bf16,
     &gemm_bf16,
 #else

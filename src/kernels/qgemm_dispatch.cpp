@@ -1,9 +1,9 @@
 // The reduced-precision kernels' table (include/bfa/detail/quant.hpp), chosen with the
 // other kernels' set, and the int8 weight packing done at configuration.
-#include <atomic>
 #include <cstdint>
 
 #include "bfa/detail/dispatch.hpp"
+#include "bfa/detail/kernel_override.hpp"
 #include "bfa/detail/quant.hpp"
 #include "bfa/precision.hpp"
 
@@ -43,8 +43,6 @@ HeadPrecision running_head_precision(HeadPrecision requested, bool force) {
 namespace detail {
 
 namespace {
-std::atomic<const QuantKernels*> g_quant_forced{nullptr};
-
 // The names of the kernels every set's own table runs.
 QuantKernels named(const QuantKernels& t, const char* int8) noexcept {
   QuantKernels k = t;
@@ -102,12 +100,8 @@ QuantKernels extend_quant_kernels(const QuantKernels& base, const QuantKernels& 
   return k;
 }
 
-void set_quant_kernels(const QuantKernels* k) noexcept {
-  g_quant_forced.store(k, std::memory_order_release);
-}
-
 const QuantKernels& quant_kernels() {
-  if (const QuantKernels* k = g_quant_forced.load(std::memory_order_acquire)) return *k;
+  if (const QuantKernels* q = used_quant_kernels()) return *q;  // a test's tables
   const Isa isa = kernels().isa;
 #if BFA_X86_KERNELS
   if (isa == Isa::avx512) {

@@ -2,5 +2,4 @@
 // table chosen where the CPU has AVX-512 BF16; flags in CMakeLists.txt (only this file gets
 // -mavx512bf16).
 #define BFA_KERNEL_ISA avx512bf16
-#define BFA_QGEMM_BF16 1
 #include "qgemm_avx512x.inc"

@@ -2,5 +2,4 @@
 // table chosen where the CPU has VNNI; flags in CMakeLists.txt (only this file gets
 // -mavx512vnni).
 #define BFA_KERNEL_ISA avx512vnni
-#define BFA_QGEMM_VNNI 1
 #include "qgemm_avx512x.inc"

@@ -106,7 +106,8 @@ struct QuantKernels {
 };
 
 /// The set chosen with detail::kernels(): on the AVX-512 set, with the VNNI int8 and the
-/// BF16 kernels where the CPU has those instructions; or the table set_quant_kernels gave.
+/// BF16 kernels where the CPU has those instructions (or a test's table,
+/// detail/kernel_override.hpp).
 const QuantKernels& quant_kernels();
 
 /// A set's own table, without the VNNI / BF16 extensions (tests compare with it). The
@@ -121,11 +122,6 @@ const QuantKernels* bf16_kernels() noexcept;
 /// `base` with the entries `ext` sets (non-null: gemm_int8 with its int8_panel and
 /// int8_kernel, quantize_rows, to_bf16 with gemm_bf16 and bf16_kernel) in their place.
 QuantKernels extend_quant_kernels(const QuantKernels& base, const QuantKernels& ext) noexcept;
-
-/// Makes quant_kernels() return *k for everything configured afterwards (nullptr: the
-/// CPU's choice again); for tests, e.g. to run kernels built for emulation. `*k` must
-/// outlive its use. Not to be called while other threads run bfa.
-void set_quant_kernels(const QuantKernels* k) noexcept;
 
 /// Bytes of the packed weights of a layer [out, in].
 KIndex packed_int8_bytes(KIndex out, KIndex in) noexcept;
