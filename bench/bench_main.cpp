@@ -1,5 +1,6 @@
 // Entry point of bfa_bench: Google Benchmark's, plus the context a reader of the numbers
-// needs (GEMM backend, Eigen's instruction sets, the BLAS core and its thread count).
+// needs (GEMM backend, Eigen's instruction sets, the BLAS core and its thread count, the
+// head kernels the reduced precisions run).
 #include <benchmark/benchmark.h>
 #include <dlfcn.h>
 
@@ -9,6 +10,7 @@
 #include <Eigen/Core>
 
 #include "bfa/detail/dispatch.hpp"
+#include "bfa/detail/quant.hpp"
 #include "bfa/precision.hpp"
 
 namespace {
@@ -49,6 +51,11 @@ int main(int argc, char** argv) {
           bfa::to_string(bfa::running_head_precision(bfa::HeadPrecision::bf16)) + ", int8 -> " +
           bfa::to_string(bfa::running_head_precision(bfa::HeadPrecision::int8)) +
           " (unless forced)");
+  // Which kernels the reduced precisions run (the AVX-512 set's VNNI / BF16 kernels where
+  // the CPU has them; bf16 forced on other sets runs emulated).
+  benchmark::AddCustomContext("bfa_head_kernels",
+                              std::string("int8: ") + bfa::detail::quant_kernels().int8_kernel +
+                                  "; bf16: " + bfa::detail::quant_kernels().bf16_kernel);
   benchmark::AddCustomContext("blas_core", blas_core());
   benchmark::AddCustomContext("OPENBLAS_CORETYPE", env_or("OPENBLAS_CORETYPE", "(unset)"));
   benchmark::AddCustomContext("OPENBLAS_L2_SIZE", env_or("OPENBLAS_L2_SIZE", "(unset)"));

@@ -15,14 +15,21 @@
 /// `PrunerOptions::force_head_precision` asks for the reduced arithmetic anyway (to
 /// measure its answers). `running_head_precision` says which runs; Pruner::head_precision()
 /// says what a Pruner runs. Today:
-/// - int8 runs on the AVX2 and AVX-512 sets (`vpmaddubsw` kernels, 1.8-2.0x fp32 here)
-///   and falls back on the baseline set (plain integer code, 0.07x fp32 measured);
-/// - bf16 falls back everywhere: no kernel uses bf16 instructions (AVX-512 BF16's
-///   `vdpbf16ps`, not written: no CPU here has it), and the emulation (operands rounded to
-///   bf16, then the fp32 GEMM) is slower than fp32 (0.93x). Forced, it runs the emulation.
+/// - int8 runs on the AVX2 and AVX-512 sets (`vpmaddubsw` kernels, 1.8-2.0x fp32 here;
+///   on CPUs with AVX-512 VNNI the AVX-512 set runs a `vpdpbusd` kernel instead, with the
+///   same bits) and falls back on the baseline set (plain integer code, 0.07x fp32);
+/// - bf16 runs on the AVX-512 set of CPUs with AVX-512 BF16 (a `vdpbf16ps` kernel: bf16
+///   operands, fp32 accumulation) and falls back everywhere else: there the emulation
+///   (operands rounded to bf16, then the fp32 GEMM) is slower than fp32 (0.93x). Forced
+///   on a set without the kernel, it runs the emulation.
 /// So the answers of bf16 and int8 depend on the CPU: bf16's are fp32's wherever it falls
-/// back, int8's are fp32's on the baseline set. Where they run, they are the same on every
-/// set. docs/performance.md has the measurements.
+/// back, int8's are fp32's on the baseline set. int8's are the same on every set where it
+/// runs (exact int32 sums). bf16's differ between the `vdpbf16ps` kernel and the
+/// emulation, both from the same bf16-rounded operands: the kernel adds the products in
+/// another order (depth pairs, each output's sum in one fp32 lane), and `vdpbf16ps` reads
+/// bf16 denormals (|x| < 2⁻¹²⁶) as zero and flushes denormal results. Each stays within
+/// (depth + 2)·2⁻²⁴·Σ|terms| of the exact sum of the rounded operands, plus the flushed
+/// denormals' share (tests/precision_test.cpp). docs/performance.md has the measurements.
 
 #include <string_view>
 
