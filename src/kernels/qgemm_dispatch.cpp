@@ -1,6 +1,8 @@
 // The reduced-precision kernels' table (include/bfa/detail/quant.hpp), chosen with the
 // other kernels' set, and the int8 weight packing done at configuration.
 #include <cstdint>
+#include <cstdlib>
+#include <cstring>
 
 #include "bfa/detail/dispatch.hpp"
 #include "bfa/detail/kernel_override.hpp"
@@ -61,8 +63,12 @@ bool cpu_has_bf16() noexcept {
   return __builtin_cpu_supports("avx512bf16");
 }
 
+// BFA_HEAD_KERNELS=plain keeps the AVX-512 set's own kernels on a CPU with VNNI / BF16
+// (to measure what the extensions gain; bf16 then falls back again).
 QuantKernels avx512_table() noexcept {
   QuantKernels k = plain_quant_kernels(Isa::avx512);
+  const char* env = std::getenv("BFA_HEAD_KERNELS");
+  if (env != nullptr && std::strcmp(env, "plain") == 0) return k;
   if (const QuantKernels* v = vnni_int8_kernels()) k = extend_quant_kernels(k, *v);
   if (const QuantKernels* b = bf16_kernels()) k = extend_quant_kernels(k, *b);
   return k;

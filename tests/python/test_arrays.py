@@ -272,13 +272,12 @@ def test_head_precision_is_a_keyword_of_its_own(setup):
     _, want = ref.prune(tokens)
     assert ref.head_precision_run == "fp32"
     for hp in ["bf16", "int8"]:
-        # Asked for speed: bf16 runs as fp32 on every CPU today (no bf16-instruction
-        # kernel); forced, the reduced arithmetic runs wherever it is.
+        # Asked for speed: bf16 runs only on CPUs with AVX-512 BF16 (its vdpbf16ps
+        # kernel), int8 on every kernel set but the baseline, else fp32; forced, the
+        # reduced arithmetic runs wherever it is.
         p = bfa.Pruner(heads, layout, head_precision=hp)
         assert p.head_precision == hp and p.precision == "float32"
         assert p.head_precision_run in ("fp32", hp)
-        if hp == "bf16":
-            assert p.head_precision_run == "fp32"
         forced = bfa.Pruner(heads, layout, head_precision=hp, force_head_precision=True)
         assert forced.head_precision == hp and forced.head_precision_run == hp
         for q in (p, forced):
@@ -289,6 +288,8 @@ def test_head_precision_is_a_keyword_of_its_own(setup):
         _, sel = p.prune(tokens)
         if p.head_precision_run == "fp32":
             np.testing.assert_array_equal(sel.intra, want.intra)
+        else:  # it runs what forcing runs
+            np.testing.assert_array_equal(sel.intra, forced.prune(tokens)[1].intra)
     _raises(ValueError, lambda: bfa.Pruner(heads, layout, head_precision="fp16"),
             "head_precision", "fp16")
     _raises(ValueError, lambda: bfa.Pruner(heads, layout, precision="float64",

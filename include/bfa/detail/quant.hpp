@@ -106,8 +106,9 @@ struct QuantKernels {
 };
 
 /// The set chosen with detail::kernels(): on the AVX-512 set, with the VNNI int8 and the
-/// BF16 kernels where the CPU has those instructions (or a test's table,
-/// detail/kernel_override.hpp).
+/// BF16 kernels where the CPU has those instructions, unless the environment variable
+/// `BFA_HEAD_KERNELS=plain` (read once) keeps the set's own; or a test's table
+/// (detail/kernel_override.hpp).
 const QuantKernels& quant_kernels();
 
 /// A set's own table, without the VNNI / BF16 extensions (tests compare with it). The
