@@ -56,7 +56,8 @@ inline std::vector<KernelSet> emulated_kernel_sets() {
 #if BFA_TEST_AVX512EMU
   out.push_back(
       {"avx512emu", Isa::avx512, &kernels::avx512emu::table, &kernels::avx512emu::quant_table});
-  out.push_back({"avx512xemu", Isa::avx512, &kernels::avx512emu::table, avx512xemu_quant_kernels()});
+  out.push_back(
+      {"avx512xemu", Isa::avx512, &kernels::avx512emu::table, avx512xemu_quant_kernels()});
 #endif
   return out;
 }

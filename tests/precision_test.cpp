@@ -351,9 +351,8 @@ TEST(Precision, TheExtensionKernelsAreTested) {
 // y = y0 + the int8 product of x [rows, in] and w [out, in] through table k (its own
 // packing), y's row stride y_stride.
 std::vector<float> int8_product(const detail::QuantKernels& k, const std::vector<float>& w,
-                                KIndex out, KIndex in, const std::vector<float>& x,
-                                KIndex x_stride, KIndex rows, std::vector<float> y,
-                                KIndex y_stride) {
+                                KIndex out, KIndex in, const std::vector<float>& x, KIndex x_stride,
+                                KIndex rows, std::vector<float> y, KIndex y_stride) {
   const KIndex po = (out + 15) / 16 * 16;
   std::vector<std::int8_t, Eigen::aligned_allocator<std::int8_t>> packed(
       std::size_t(detail::packed_int8_bytes(out, in)));
@@ -390,10 +389,14 @@ TEST(Precision, VnniInt8KernelGivesTheBitsOfEveryOtherSet) {
     if (trial % 4 == 1) {  // the extreme lanes: ±1 everywhere (q = ±63 and ±64)
       for (KIndex n = 0; n < out; ++n)
         for (KIndex c = 0; c < in; ++c)
-          w[std::size_t(n * in + c)] = n % 3 == 0 ? 1.0f : n % 3 == 1 ? -1.0f : (c % 2 ? 1.0f : -1.0f);
+          w[std::size_t(n * in + c)] = n % 3 == 0   ? 1.0f
+                                       : n % 3 == 1 ? -1.0f
+                                                    : (c % 2 ? 1.0f : -1.0f);
       for (KIndex r = 0; r < rows; ++r)
         for (KIndex c = 0; c < in; ++c)
-          x[std::size_t(r * x_stride + c)] = r % 3 == 0 ? 1.0f : r % 3 == 1 ? -1.0f : (c % 4 < 2 ? 1.0f : -1.0f);
+          x[std::size_t(r * x_stride + c)] = r % 3 == 0   ? 1.0f
+                                             : r % 3 == 1 ? -1.0f
+                                                          : (c % 4 < 2 ? 1.0f : -1.0f);
     }
     if (trial % 5 == 2) x[std::size_t(rng() % x.size())] = 40.0f;  // an outlier
     const std::vector<float> y0 = random_floats(rng, std::size_t(rows * y_stride), -1, 1);
@@ -406,7 +409,8 @@ TEST(Precision, VnniInt8KernelGivesTheBitsOfEveryOtherSet) {
           << to_string(isa) << " vs " << to_string(plain.front()) << ", trial " << trial;
     }
     for (const ExtensionTable& e : tables) {
-      const std::vector<float> y = int8_product(e.table, w, out, in, x, x_stride, rows, y0, y_stride);
+      const std::vector<float> y =
+          int8_product(e.table, w, out, in, x, x_stride, rows, y0, y_stride);
       for (std::size_t i = 0; i < y.size(); ++i)
         ASSERT_EQ(y[i], want[i]) << e.name << ", trial " << trial << " (" << rows << " x " << in
                                  << " -> " << out << ") at " << KIndex(i) / y_stride << ", "
@@ -440,9 +444,8 @@ Bf16Oracle bf16_expected(const float* x, const float* w, KIndex in, float y0) {
 
 // y += bf16 product of x and w through table k (pack_bf16, to_bf16, gemm_bf16).
 std::vector<float> bf16_product(const detail::QuantKernels& k, const std::vector<float>& w,
-                                KIndex out, KIndex in, const std::vector<float>& x,
-                                KIndex x_stride, KIndex rows, std::vector<float> y,
-                                KIndex y_stride) {
+                                KIndex out, KIndex in, const std::vector<float>& x, KIndex x_stride,
+                                KIndex rows, std::vector<float> y, KIndex y_stride) {
   std::vector<std::uint16_t, Eigen::aligned_allocator<std::uint16_t>> packed(
       std::size_t(detail::packed_bf16_elems(out, in)));
   const detail::PackedBf16 p = detail::pack_bf16(w.data(), out, in, packed.data());
@@ -470,9 +473,17 @@ TEST(Precision, Bf16KernelOperandsAreRoundBf16sBits) {
     return f;
   };
   std::vector<float> x = random_floats(rng, 61 * 3, -50, 50);
-  const float special[] = {bits(0x3f808000u), bits(0x3f818000u), bits(0x3f808001u), bits(0x7f7fffffu),
-                           bits(0x00008000u), bits(0x00018000u), bits(0x807f8000u), std::nanf(""),
-                           -std::numeric_limits<float>::infinity(), bits(0x7f800001u), -0.0f};
+  const float special[] = {bits(0x3f808000u),
+                           bits(0x3f818000u),
+                           bits(0x3f808001u),
+                           bits(0x7f7fffffu),
+                           bits(0x00008000u),
+                           bits(0x00018000u),
+                           bits(0x807f8000u),
+                           std::nanf(""),
+                           -std::numeric_limits<float>::infinity(),
+                           bits(0x7f800001u),
+                           -0.0f};
   for (std::size_t i = 0; i < sizeof special / sizeof special[0]; ++i) x[i * 5] = special[i];
   for (std::size_t i = 3; i < x.size(); i += 7) x[i] *= 1e-39f;  // subnormal
   for (const ExtensionTable& e : extension_tables(false)) {
@@ -481,7 +492,8 @@ TEST(Precision, Bf16KernelOperandsAreRoundBf16sBits) {
     e.table.to_bf16(x.data(), stride, rows, cols, padded, a.data());
     for (KIndex r = 0; r < rows; ++r) {
       for (KIndex c = 0; c < cols; ++c) {
-        const float src = x[std::size_t(r * stride + c)], got = from_bf16_bits(a[std::size_t(r * padded + c)]);
+        const float src = x[std::size_t(r * stride + c)],
+                    got = from_bf16_bits(a[std::size_t(r * padded + c)]);
         const float want = round_bf16_of(src);
         if (std::isnan(src)) {
           EXPECT_TRUE(std::isnan(got)) << e.name << " at " << r << ", " << c;
@@ -555,7 +567,8 @@ TEST(Precision, Bf16KernelAgreesWithTheOracleOfItsRoundedOperands) {
       if (trial % 6 == 3)
         for (std::size_t i = 0; i < x.size(); i += 5) x[i] *= 1e-38f;  // tiny and subnormal
       const std::vector<float> y0 = random_floats(rng, std::size_t(rows * y_stride), -1, 1);
-      const std::vector<float> y = bf16_product(e.table, w, out, in, x, x_stride, rows, y0, y_stride);
+      const std::vector<float> y =
+          bf16_product(e.table, w, out, in, x, x_stride, rows, y0, y_stride);
       std::vector<float> xr(x.size()), wr(w.size());
       detail::quant_kernels().round_bf16(x.data(), 1, 1, KIndex(x.size()), xr.data(), 1);
       detail::quant_kernels().round_bf16(w.data(), 1, 1, KIndex(w.size()), wr.data(), 1);
@@ -579,8 +592,8 @@ TEST(Precision, Bf16KernelAgreesWithTheOracleOfItsRoundedOperands) {
     std::vector<float> w(std::size_t(out * in)), x(std::size_t(rows * in));
     for (float& v : w) v = float(int(rng() % 9) - 4);
     for (float& v : x) v = float(int(rng() % 7) - 3);
-    const std::vector<float> y =
-        bf16_product(e.table, w, out, in, x, in, rows, std::vector<float>(std::size_t(rows * out)), out);
+    const std::vector<float> y = bf16_product(e.table, w, out, in, x, in, rows,
+                                              std::vector<float>(std::size_t(rows * out)), out);
     for (KIndex m = 0; m < rows; ++m)
       for (KIndex n = 0; n < out; ++n)
         ASSERT_EQ(double(y[std::size_t(m * out + n)]),
@@ -697,8 +710,9 @@ TEST(Precision, FallsBackToFp32WhereTheSetRunsItSlower) {
   const bool int8_fast = active_isa() != Isa::baseline;
   EXPECT_EQ(running_head_precision(HeadPrecision::fp32), HeadPrecision::fp32);
   // bf16 runs where the table has the vdpbf16ps kernel (AVX-512 BF16 CPUs).
-  EXPECT_EQ(running_head_precision(HeadPrecision::bf16),
-            detail::quant_kernels().gemm_bf16 != nullptr ? HeadPrecision::bf16 : HeadPrecision::fp32);
+  EXPECT_EQ(
+      running_head_precision(HeadPrecision::bf16),
+      detail::quant_kernels().gemm_bf16 != nullptr ? HeadPrecision::bf16 : HeadPrecision::fp32);
   EXPECT_EQ(running_head_precision(HeadPrecision::int8),
             int8_fast ? HeadPrecision::int8 : HeadPrecision::fp32)
       << to_string(active_isa());

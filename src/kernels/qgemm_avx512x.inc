@@ -64,9 +64,10 @@ inline void dequantize16(const std::int32_t* sums, const PackedInt8& w, KIndex n
     for (int h = 0; h < 16; h += 8) {
       const __m256i s = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(sums + h));
       const __m256i c = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(w.comp + n0 + h));
-      const __m256 r =
-          _mm256_mul_ps(_mm256_cvtepi32_ps(_mm256_sub_epi32(s, c)), _mm256_loadu_ps(w.scale + n0 + h));
-      _mm256_storeu_ps(y + n0 + h, _mm256_add_ps(_mm256_loadu_ps(y + n0 + h), _mm256_mul_ps(r, as)));
+      const __m256 r = _mm256_mul_ps(_mm256_cvtepi32_ps(_mm256_sub_epi32(s, c)),
+                                     _mm256_loadu_ps(w.scale + n0 + h));
+      _mm256_storeu_ps(y + n0 + h,
+                       _mm256_add_ps(_mm256_loadu_ps(y + n0 + h), _mm256_mul_ps(r, as)));
     }
     return;
   }
@@ -79,34 +80,34 @@ inline void dequantize16(const std::int32_t* sums, const PackedInt8& w, KIndex n
 // MR rows x NP panels over depth steps [k0, k1): from zero (first) or the partial sums,
 // into the partial sums, or at the last depth block dequantised into y.
 template <int MR, int NP>
-void block_int8(const std::uint8_t* a, KIndex lda, const std::int8_t* panels, KIndex k4s,
-                KIndex k0, KIndex k1, std::int32_t* part, bool first, bool last,
-                const float* a_scale, const PackedInt8& w, KIndex n0, float* y, KIndex y_stride) {
+void block_int8(const std::uint8_t* a, KIndex lda, const std::int8_t* panels, KIndex k4s, KIndex k0,
+                KIndex k1, std::int32_t* part, bool first, bool last, const float* a_scale,
+                const PackedInt8& w, KIndex n0, float* y, KIndex y_stride) {
   __m512i acc[MR][NP];
-  #pragma GCC unroll 8
+#pragma GCC unroll 8
   for (int i = 0; i < MR; ++i)
-    #pragma GCC unroll 8
+#pragma GCC unroll 8
     for (int j = 0; j < NP; ++j)
       acc[i][j] = first ? _mm512_setzero_si512() : _mm512_loadu_si512(part + i * kNb + j * 16);
   for (KIndex k = k0; k < k1; ++k) {
     __m512i wv[NP];
-    #pragma GCC unroll 8
+#pragma GCC unroll 8
     for (int j = 0; j < NP; ++j) wv[j] = _mm512_loadu_si512(panels + (j * k4s + k) * 64);
-    #pragma GCC unroll 8
+#pragma GCC unroll 8
     for (int i = 0; i < MR; ++i) {
       const __m512i b = _mm512_set1_epi32(load_u32(a + i * lda + k * 4));
-      #pragma GCC unroll 8
+#pragma GCC unroll 8
       for (int j = 0; j < NP; ++j) acc[i][j] = _mm512_dpbusd_epi32(acc[i][j], b, wv[j]);
     }
   }
-  #pragma GCC unroll 8
+#pragma GCC unroll 8
   for (int i = 0; i < MR; ++i)
-    #pragma GCC unroll 8
+#pragma GCC unroll 8
     for (int j = 0; j < NP; ++j) _mm512_storeu_si512(part + i * kNb + j * 16, acc[i][j]);
   if (!last) return;
-  #pragma GCC unroll 8
+#pragma GCC unroll 8
   for (int i = 0; i < MR; ++i)
-    #pragma GCC unroll 8
+#pragma GCC unroll 8
     for (int j = 0; j < NP; ++j)
       dequantize16(part + i * kNb + j * 16, w, n0 + j * 16, a_scale[i], y + i * y_stride);
 }
@@ -197,34 +198,33 @@ void block_bf16(const std::uint16_t* a, KIndex lda, const std::uint16_t* panels,
                 KIndex k0, KIndex k1, float* part, bool first, bool last, const PackedBf16& w,
                 KIndex n0, float* y, KIndex y_stride) {
   __m512 acc[MR][NP];
-  #pragma GCC unroll 8
+#pragma GCC unroll 8
   for (int i = 0; i < MR; ++i)
-    #pragma GCC unroll 8
+#pragma GCC unroll 8
     for (int j = 0; j < NP; ++j)
       acc[i][j] = first ? _mm512_setzero_ps() : _mm512_loadu_ps(part + i * kNb + j * 16);
   for (KIndex k = k0; k < k1; ++k) {
     __m512bh wv[NP];
-    #pragma GCC unroll 8
-    for (int j = 0; j < NP; ++j)
-      wv[j] = as_bf16(_mm512_loadu_si512(panels + (j * k2s + k) * 32));
-    #pragma GCC unroll 8
+#pragma GCC unroll 8
+    for (int j = 0; j < NP; ++j) wv[j] = as_bf16(_mm512_loadu_si512(panels + (j * k2s + k) * 32));
+#pragma GCC unroll 8
     for (int i = 0; i < MR; ++i) {
       const __m512bh b = as_bf16(_mm512_set1_epi32(load_u32(a + i * lda + k * 2)));
-      #pragma GCC unroll 8
+#pragma GCC unroll 8
       for (int j = 0; j < NP; ++j) acc[i][j] = _mm512_dpbf16_ps(acc[i][j], wv[j], b);
     }
   }
   if (!last) {
-    #pragma GCC unroll 8
+#pragma GCC unroll 8
     for (int i = 0; i < MR; ++i)
-      #pragma GCC unroll 8
+#pragma GCC unroll 8
       for (int j = 0; j < NP; ++j) _mm512_storeu_ps(part + i * kNb + j * 16, acc[i][j]);
     return;
   }
-  #pragma GCC unroll 8
+#pragma GCC unroll 8
   for (int i = 0; i < MR; ++i) {
     float* yr = y + i * y_stride;
-    #pragma GCC unroll 8
+#pragma GCC unroll 8
     for (int j = 0; j < NP; ++j) {
       const KIndex n = n0 + j * 16;
       if (n + 16 <= w.out) {
@@ -273,24 +273,23 @@ void gemm_bf16(const std::uint16_t* a, KIndex rows, const PackedBf16& w, float* 
 }  // namespace
 
 extern const detail::QuantKernels quant_table;
-const detail::QuantKernels quant_table = {
-    ::bfa::Isa::avx512,
-    nullptr,
+const detail::QuantKernels quant_table = {::bfa::Isa::avx512,
+                                          nullptr,
 #if BFA_KERNEL_AVX512_VNNI
-    &gemm_int8,
+                                          &gemm_int8,
 #else
-    nullptr,
+                                           nullptr,
 #endif
-    nullptr,
-    16,
+                                          nullptr,
+                                          16,
 #if BFA_KERNEL_AVX512_BF16
-    &to_bf16,
-    &gemm_bf16,
+                                          &to_bf16,
+                                          &gemm_bf16,
 #else
-    nullptr,
-    nullptr,
+                                           nullptr,
+                                           nullptr,
 #endif
-    "vpdpbusd (AVX-512 VNNI), 6 rows x 64 channels",
-    "vdpbf16ps (AVX-512 BF16), 6 rows x 64 channels"};
+                                          "vpdpbusd (AVX-512 VNNI), 6 rows x 64 channels",
+                                          "vdpbf16ps (AVX-512 BF16), 6 rows x 64 channels"};
 
 }  // namespace bfa::kernels::BFA_KERNEL_ISA

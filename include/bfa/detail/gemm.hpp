@@ -205,7 +205,7 @@ class LayerGemm {
   }
 
   PackedInt8 packed() const noexcept {
-    return PackedInt8{packed_w_.data(), comp_.data(), w_scale_.data(),    out_, in_,
+    return PackedInt8{packed_w_.data(), comp_.data(), w_scale_.data(),   out_, in_,
                       packed_out_,      packed_in_,   quant_->int8_panel};
   }
 
@@ -220,10 +220,10 @@ class LayerGemm {
   Index out_ = 0;
   Index in_ = 0;
   HeadPrecision precision_ = HeadPrecision::fp32;
-  const QuantKernels* quant_ = nullptr;         // the table of reserve (reduced precision)
-  AlignedVector<float> rounded_w_, rounded_x_;  // bf16, emulated
+  const QuantKernels* quant_ = nullptr;           // the table of reserve (reduced precision)
+  AlignedVector<float> rounded_w_, rounded_x_;    // bf16, emulated
   AlignedVector<std::uint16_t> bf16_w_, bf16_x_;  // bf16, vdpbf16ps
-  AlignedVector<std::int8_t> packed_w_;         // int8
+  AlignedVector<std::int8_t> packed_w_;           // int8
   AlignedVector<std::int32_t> comp_;
   AlignedVector<float> w_scale_, act_scale_;
   AlignedVector<std::uint8_t> act_;
