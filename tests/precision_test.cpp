@@ -632,7 +632,10 @@ TEST(Precision, MlpForwardInEachPrecision) {
   RowMatrixXf xr = x;
   detail::quant_kernels().round_bf16(xr.data(), 70, rows, 70, xr.data(), 70);
   const RowMatrixXf emulated = run(rounded, xr, HeadPrecision::fp32);
-  EXPECT_LT((b - emulated).cwiseAbs().maxCoeff(), 1e-5f * range);
+  // The vdpbf16ps kernel (AVX-512 BF16 CPUs, or a test's emulated set) adds the same
+  // products in another order (and reads denormals as zero): a few more ulps apart.
+  const float tolerance = detail::quant_kernels().gemm_bf16 != nullptr ? 1e-4f : 1e-5f;
+  EXPECT_LT((b - emulated).cwiseAbs().maxCoeff(), tolerance * range);
 }
 
 TEST(Precision, DoubleHeadsRefuseReducedPrecision) {
