@@ -72,6 +72,10 @@ foreach(isa baseline avx2)
 endforeach()
 # Its own executable: it replaces the C allocator to count allocations.
 bfa_add_test(bfa_alloc_tests alloc_test.cpp)
+# isa_environment.hpp's test hook (src/kernels/kernel_override.hpp, not installed).
+foreach(t bfa_core_tests bfa_alloc_tests)
+  target_include_directories(${t} PRIVATE ${PROJECT_SOURCE_DIR}/src/kernels)
+endforeach()
 foreach(isa baseline avx2)
   gtest_discover_tests(bfa_alloc_tests DISCOVERY_MODE PRE_TEST TEST_PREFIX "${isa}."
     PROPERTIES ENVIRONMENT "BFA_ISA=${isa}")
@@ -88,25 +92,35 @@ bfa_add_emulated_kernels(bfa_kernels_avx512emu emulated/kernels_avx512emu.cpp
 # The VNNI int8 and BF16 head kernels (src/kernels/qgemm_avx512x.inc), emulated in one
 # extension table; precision_test compares them with every set and with their oracles.
 bfa_add_emulated_kernels(bfa_kernels_avx512xemu emulated/qgemm_kernels_avx512xemu.cpp
-                         FEATURES AVX512 AVX512_VNNI AVX512_BF16)
+                         FEATURES AVX512_VNNI AVX512_BF16)
 set(bfa_kernel_objects_checked $<TARGET_OBJECTS:bfa_kernels>)
+# The whole-suite copies cost ~17 s of CI under ASan (the asan preset turns them off with
+# BFA_EMULATED_SUITE; its Dispatch.* and Emulation.* still run the emulated set there).
+option(BFA_EMULATED_SUITE "Run the core and allocation suites once more on the emulated AVX-512 set" ON)
 if(TARGET bfa_kernels_avx512emu)
   foreach(t bfa_core_tests bfa_alloc_tests)
     target_sources(${t} PRIVATE $<TARGET_OBJECTS:bfa_kernels_avx512emu>
                                 $<TARGET_OBJECTS:bfa_kernels_avx512xemu>)
     target_compile_definitions(${t} PRIVATE BFA_TEST_AVX512EMU=1)
-    gtest_discover_tests(${t} DISCOVERY_MODE PRE_TEST TEST_PREFIX "avx512emu."
-      PROPERTIES ENVIRONMENT
-        "BFA_TEST_KERNELS=avx512emu;BFA_TEST_TMP=${CMAKE_CURRENT_BINARY_DIR}/tmp")
+    if(BFA_EMULATED_SUITE)
+      gtest_discover_tests(${t} DISCOVERY_MODE PRE_TEST TEST_PREFIX "avx512emu."
+        PROPERTIES ENVIRONMENT
+          "BFA_TEST_KERNELS=avx512emu;BFA_TEST_TMP=${CMAKE_CURRENT_BINARY_DIR}/tmp")
+    endif()
   endforeach()
   list(APPEND bfa_kernel_objects_checked $<TARGET_OBJECTS:bfa_kernels_avx512emu>
                                          $<TARGET_OBJECTS:bfa_kernels_avx512xemu>)
+  # The emulation's VNNI and BF16 operations against the instructions' definitions.
+  bfa_add_emulated_kernels(bfa_intrinsics_avx512emu emulated/intrinsics_avx512emu.cpp
+                           FEATURES AVX512_VNNI AVX512_BF16)
+  target_sources(bfa_core_tests PRIVATE emulation_test.cpp
+                                        $<TARGET_OBJECTS:bfa_intrinsics_avx512emu>)
 else()
-  message(STATUS "bfa: SIMDe not found (Debian libsimde-dev) or not x86-64 GCC/Clang: "
-                 "the emulated AVX-512 kernel tests are skipped")
+  message(STATUS "bfa: the emulated AVX-512 kernel tests are skipped (SIMDe, Debian "
+                 "libsimde-dev, not found, BFA_EMULATED_TESTS off, or not x86-64 GCC/Clang)")
   add_test(NAME avx512emu.skipped
            COMMAND ${CMAKE_COMMAND} -E echo
-                   "skipped: the emulated AVX-512 kernels need SIMDe (libsimde-dev, scripts/install-deps.sh)")
+                   "skipped: the emulated AVX-512 kernels need SIMDe (libsimde-dev, scripts/install-deps.sh) and BFA_EMULATED_TESTS=ON")
   set_tests_properties(avx512emu.skipped PROPERTIES SKIP_REGULAR_EXPRESSION "skipped:")
 endif()
 # The per-instruction-set kernel objects (the emulated ones too) define nothing another

@@ -10,12 +10,12 @@
 #include <random>
 #include <vector>
 
-#include "bfa/detail/kernel_override.hpp"
 #include "bfa/detail/quant.hpp"
 #include "bfa/heads.hpp"
 #include "bfa/mlp.hpp"
 #include "bfa/pruner.hpp"
 #include "isa_environment.hpp"
+#include "kernel_override.hpp"
 
 // The reduced-precision heads (precision.hpp, detail/quant.hpp): the kernels against a
 // naive oracle of their formulas on random shapes, hand-worked cases, and what the

@@ -5,7 +5,7 @@
 #include <cstring>
 
 #include "bfa/detail/dispatch.hpp"
-#include "bfa/detail/kernel_override.hpp"
+#include "kernel_override.hpp"
 #include "bfa/detail/quant.hpp"
 #include "bfa/precision.hpp"
 
