@@ -89,13 +89,18 @@ endforeach()
 include(BfaEmulatedKernels)
 bfa_add_emulated_kernels(bfa_kernels_avx512emu emulated/kernels_avx512emu.cpp
                          emulated/qgemm_kernels_avx512emu.cpp FEATURES AVX512)
+# The VNNI int8 and BF16 head kernels (src/kernels/qgemm_avx512x.inc), emulated in one
+# extension table; precision_test compares them with every set and with their oracles.
+bfa_add_emulated_kernels(bfa_kernels_avx512xemu emulated/qgemm_kernels_avx512xemu.cpp
+                         FEATURES AVX512_VNNI AVX512_BF16)
 set(bfa_kernel_objects_checked $<TARGET_OBJECTS:bfa_kernels>)
 # The whole-suite copies cost ~17 s of CI under ASan (the asan preset turns them off with
 # BFA_EMULATED_SUITE; its Dispatch.* and Emulation.* still run the emulated set there).
 option(BFA_EMULATED_SUITE "Run the core and allocation suites once more on the emulated AVX-512 set" ON)
 if(TARGET bfa_kernels_avx512emu)
   foreach(t bfa_core_tests bfa_alloc_tests)
-    target_sources(${t} PRIVATE $<TARGET_OBJECTS:bfa_kernels_avx512emu>)
+    target_sources(${t} PRIVATE $<TARGET_OBJECTS:bfa_kernels_avx512emu>
+                                $<TARGET_OBJECTS:bfa_kernels_avx512xemu>)
     target_compile_definitions(${t} PRIVATE BFA_TEST_AVX512EMU=1)
     if(BFA_EMULATED_SUITE)
       gtest_discover_tests(${t} DISCOVERY_MODE PRE_TEST TEST_PREFIX "avx512emu."
@@ -103,7 +108,8 @@ if(TARGET bfa_kernels_avx512emu)
           "BFA_TEST_KERNELS=avx512emu;BFA_TEST_TMP=${CMAKE_CURRENT_BINARY_DIR}/tmp")
     endif()
   endforeach()
-  list(APPEND bfa_kernel_objects_checked $<TARGET_OBJECTS:bfa_kernels_avx512emu>)
+  list(APPEND bfa_kernel_objects_checked $<TARGET_OBJECTS:bfa_kernels_avx512emu>
+                                         $<TARGET_OBJECTS:bfa_kernels_avx512xemu>)
   # The emulation's VNNI and BF16 operations against the instructions' definitions.
   bfa_add_emulated_kernels(bfa_intrinsics_avx512emu emulated/intrinsics_avx512emu.cpp
                            FEATURES AVX512_VNNI AVX512_BF16)

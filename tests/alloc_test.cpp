@@ -7,9 +7,12 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
+#include <cstring>
 #include <vector>
 
 #include "alloc_counter.hpp"
+#include "bfa/detail/quant.hpp"
 #include "bfa/pruner.hpp"
 #include "isa_environment.hpp"
 
@@ -86,6 +89,45 @@ TEST(Allocations, ReducedPrecisionPruneDoesNotAllocate) {
           << to_string(p) << " rescore " << rescore;
     }
 }
+
+#if BFA_TEST_AVX512EMU
+// The AVX-512 VNNI int8 and BF16 kernels, emulated (the avx512xemu set,
+// isa_environment.hpp): their packed weights and the bf16 activations' scratch are made at
+// configuration, their partial sums live on the stack. (Where the CPU has the
+// instructions, the test above runs its own kernels on the AVX-512 set.)
+TEST(Allocations, ExtensionKernelsDoNotAllocate) {
+  if (!isa_supported(Isa::avx2)) GTEST_SKIP() << "the emulated kernels need AVX2";
+  const std::vector<testing::KernelSet> sets = testing::emulated_kernel_sets();
+  const auto set = std::find_if(sets.begin(), sets.end(), [](const testing::KernelSet& k) {
+    return std::strcmp(k.name, "avx512xemu") == 0;
+  });
+  ASSERT_NE(set, sets.end());
+  const testing::ForcedSet forced(*set);
+  ASSERT_NE(detail::quant_kernels().gemm_bf16, nullptr);
+  const ViewLayout layout = ViewLayout::uniform(2, 6, 6);
+  const Index D = 136, B = 2;
+  const auto heads = Heads<float>::random(D, 2, D, {70}, {20}, Activation::gelu, 5);
+  RowMatrixXf tokens = RowMatrixXf::Random(B * layout.num_tokens(), D);
+  for (HeadPrecision p : {HeadPrecision::bf16, HeadPrecision::int8}) {
+    PrunerOptions o;
+    o.max_batch = B;
+    o.threads = 2;
+    o.head_precision = p;
+    o.force_head_precision = p == HeadPrecision::int8;  // bf16 runs unforced here
+    Pruner<float> pruner(heads, layout, o);
+    ASSERT_EQ(pruner.head_precision(), p);
+    RowMatrixXf out(B * pruner.output_size(), D);
+    pruner.prune_batch(B, token_map(tokens), mutable_token_map(out));  // workers are up
+    const TokenMap<float> one(tokens.data(), layout.num_tokens(), D, D);
+    const MutableTokenMap<float> one_out(out.data(), pruner.output_size(), D, D);
+    EXPECT_EQ(allocations_in([&] { pruner.prune(one, one_out); }), 0) << to_string(p);
+    EXPECT_EQ(
+        allocations_in([&] { pruner.prune_batch(B, token_map(tokens), mutable_token_map(out)); }),
+        0)
+        << to_string(p);
+  }
+}
+#endif
 
 TEST(Allocations, BatchOnTwoThreadsDoesNotAllocate) {
   const ViewLayout layout = ViewLayout::uniform(3, 16, 16);

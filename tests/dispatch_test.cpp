@@ -4,6 +4,7 @@
 // The rest of the suite runs once per set as well (ctest's baseline.* and avx2.* copies,
 // BFA_ISA set; the plain run takes the best set).
 #include "bfa/detail/dispatch.hpp"
+#include "bfa/detail/quant.hpp"
 
 #include <gtest/gtest.h>
 
@@ -12,6 +13,7 @@
 #include <cstdint>
 #include <cstdlib>
 #include <cstring>
+#include <iterator>
 #include <limits>
 #include <random>
 #include <vector>
@@ -388,6 +390,21 @@ TEST(Dispatch, PrunerGivesTheBaselineRowsOnEverySetInEveryPrecision) {
         SCOPED_TRACE(isa.name);
         ForcedSet forced(isa);
         run(got_kept, got_single, got_batch);
+        if (precision == HeadPrecision::bf16 && detail::quant_kernels().gemm_bf16 != nullptr) {
+          // The vdpbf16ps kernel sums in its own order (docs/performance.md), so its bits
+          // are not the rounded-operand path's: a kept token may change at a near-tie.
+          // tests/precision_test.cpp checks it against its own bound.
+          ASSERT_EQ(got_kept.size(), want_kept.size());
+          for (std::size_t b = 0; b < got_kept.size(); ++b) {
+            ASSERT_EQ(got_kept[b].size(), want_kept[b].size());
+            std::vector<Index> common;
+            std::set_intersection(got_kept[b].begin(), got_kept[b].end(), want_kept[b].begin(),
+                                  want_kept[b].end(), std::back_inserter(common));
+            EXPECT_GE(common.size() + 1, want_kept[b].size());
+          }
+          ASSERT_TRUE(got_single.rows() == want_single.rows());
+          continue;
+        }
         ASSERT_EQ(got_kept, want_kept);
         ASSERT_TRUE(got_single == want_single);
         ASSERT_TRUE(got_batch == want_batch);
@@ -729,10 +746,12 @@ TEST(Dispatch, TheForcedSetIsTheActiveOneAndUnknownSetsAreRefused) {
   const char* env = std::getenv("BFA_ISA");
   if (const char* emulated = testing::emulated_set_requested()) {  // the whole run emulated
     const std::vector<KernelSet> sets = testing::emulated_kernel_sets();
-    ASSERT_FALSE(sets.empty());
-    EXPECT_STREQ(emulated, sets[0].name);
-    EXPECT_EQ(&detail::kernels(), sets[0].kernels);
-    EXPECT_EQ(&detail::quant_kernels(), sets[0].quant);
+    const auto set = std::find_if(sets.begin(), sets.end(), [&](const KernelSet& k) {
+      return std::strcmp(k.name, emulated) == 0;
+    });
+    ASSERT_NE(set, sets.end()) << emulated;
+    EXPECT_EQ(&detail::kernels(), set->kernels);
+    EXPECT_EQ(&detail::quant_kernels(), set->quant);
     EXPECT_EQ(active_isa(), Isa::avx512);
   } else if (env == nullptr || *env == '\0') {  // empty: unset, as the library reads it
     EXPECT_EQ(active_isa(), detected_isa());

@@ -23,6 +23,9 @@ namespace bfa::kernels::avx512emu {
 extern const detail::Kernels table;
 extern const detail::QuantKernels quant_table;
 }  // namespace bfa::kernels::avx512emu
+namespace bfa::kernels::avx512xemu {  // the VNNI int8 and BF16 kernels (an extension table)
+extern const detail::QuantKernels quant_table;
+}  // namespace bfa::kernels::avx512xemu
 #endif
 
 namespace bfa::testing {
@@ -36,12 +39,25 @@ struct KernelSet {
   const detail::QuantKernels* quant = nullptr;
 };
 
-/// The emulated sets built into this program (none without SIMDe).
+#if BFA_TEST_AVX512EMU
+/// The emulated AVX-512 set's head kernels with the VNNI int8 and BF16 kernels laid over
+/// them, as qgemm_dispatch.cpp does on CPUs with those instructions.
+inline const detail::QuantKernels* avx512xemu_quant_kernels() {
+  static const detail::QuantKernels t = detail::extend_quant_kernels(
+      kernels::avx512emu::quant_table, kernels::avx512xemu::quant_table);
+  return &t;
+}
+#endif
+
+/// The emulated sets built into this program (none without SIMDe): the AVX-512 set, and
+/// the AVX-512 set of a CPU with VNNI and BF16 (avx512xemu).
 inline std::vector<KernelSet> emulated_kernel_sets() {
   std::vector<KernelSet> out;
 #if BFA_TEST_AVX512EMU
   out.push_back(
       {"avx512emu", Isa::avx512, &kernels::avx512emu::table, &kernels::avx512emu::quant_table});
+  out.push_back(
+      {"avx512xemu", Isa::avx512, &kernels::avx512emu::table, avx512xemu_quant_kernels()});
 #endif
   return out;
 }
