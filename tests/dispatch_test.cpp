@@ -36,8 +36,8 @@ bool another_run_repeats_this() {
   return (env != nullptr && *env != '\0') || testing::emulated_set_requested() != nullptr;
 }
 #define BFA_PLAIN_RUN_ONLY()                                                          \
-  do {                                                                               \
-    if (another_run_repeats_this())                                                  \
+  do {                                                                                \
+    if (another_run_repeats_this())                                                   \
       GTEST_SKIP() << "iterates every kernel set itself: runs in the plain run only"; \
   } while (0)
 
@@ -98,10 +98,9 @@ PathResult run_path(const KernelSet& isa, const ViewLayout& layout, const std::v
 
 TEST(Dispatch, EverySetGivesTheBaselineBits) {
   std::mt19937_64 rng(2024);
-  const std::vector<ViewLayout> layouts = {ViewLayout::uniform(3, 16, 16),
-                                           ViewLayout::uniform(3, 27, 27),
-                                           ViewLayout::uniform(6, 9, 9),
-                                           ViewLayout({{5, 7}, {27, 27}, {1, 13}, {5, 7}})};
+  const std::vector<ViewLayout> layouts = {
+      ViewLayout::uniform(3, 16, 16), ViewLayout::uniform(3, 27, 27), ViewLayout::uniform(6, 9, 9),
+      ViewLayout({{5, 7}, {27, 27}, {1, 13}, {5, 7}})};
   for (const ViewLayout& layout : layouts) {
     const auto s = oracle::uniform(rng, std::size_t(layout.num_tokens()));
     const RowMatrixXf rows = RowMatrixXf::Random(203, 1152 + 13);
@@ -234,8 +233,8 @@ std::vector<float> float_saw_oracle(const ViewLayout& layout, const std::vector<
           const Index m = std::min(rt, h - 1 - rt), rows = std::max(rt, h - 1 - rt) + 1;
           for (Index d = 0; d < rows; ++d) {
             for (Index c = 0; c < w; ++c)
-              row[std::size_t(c)] = d == 0  ? sv[rt * w + c]
-                                    : d <= m ? sv[(rt - d) * w + c] + sv[(rt + d) * w + c]
+              row[std::size_t(c)] = d == 0        ? sv[rt * w + c]
+                                    : d <= m      ? sv[(rt - d) * w + c] + sv[(rt + d) * w + c]
                                     : rt - d >= 0 ? sv[(rt - d) * w + c]
                                                   : sv[(rt + d) * w + c];
             float acc = 0.0f;
@@ -299,15 +298,15 @@ TEST(Dispatch, SawSumsAreTheirOrderBitForBitAtEveryShape) {
       std::vector<float> rf(n, -1.0f);
       saw.weigh_float(sf.data(), rf.data());
       for (std::size_t i = 0; i < n; ++i)
-        ASSERT_EQ(bits(rf[i]), bits(want_f[i])) << "float, token " << i << ": " << rf[i]
-                                                << " against " << want_f[i];
+        ASSERT_EQ(bits(rf[i]), bits(want_f[i]))
+            << "float, token " << i << ": " << rf[i] << " against " << want_f[i];
     }
   }
 }
 
 // The whole selection at the deployed shapes (pi0: 3 views of 16x16; RDT: 3 and 6 views
-// of 27x27) and an odd mixed layout, every set, against the naive SPEC implementation
-// (oracle.hpp: its own double sums, minmax normalisation, full stable sorts).
+// of 27x27) and an odd mixed layout, every set, against the naive reference
+// implementation (oracle.hpp: its own double sums, minmax normalisation, full stable sorts).
 TEST(Dispatch, SelectionKeepsTheSpecIndicesAtTheDeployedShapesOnEverySet) {
   BFA_PLAIN_RUN_ONLY();
   std::mt19937_64 rng(2602);
@@ -350,14 +349,14 @@ TEST(Dispatch, PrunerGivesTheBaselineRowsOnEverySetInEveryPrecision) {
                                            ViewLayout({{5, 7}, {9, 9}, {1, 13}})};
   for (const ViewLayout& layout : layouts) {
     const Index N = layout.num_tokens();
-    const auto heads = Heads<float>::random(D, layout.num_views(), D, {24}, {10},
-                                            Activation::gelu, rng());
+    const auto heads =
+        Heads<float>::random(D, layout.num_views(), D, {24}, {10}, Activation::gelu, rng());
     const RowMatrixXf t = RowMatrixXf::Random(B * N, D);
     for (HeadPrecision precision :
          {HeadPrecision::fp32, HeadPrecision::bf16, HeadPrecision::int8}) {
       if (N > 2000 && precision != HeadPrecision::int8) continue;  // rdt6: int8 only
-      SCOPED_TRACE(::testing::Message() << layout.num_views() << " views, "
-                                        << to_string(precision));
+      SCOPED_TRACE(::testing::Message()
+                   << layout.num_views() << " views, " << to_string(precision));
       PrunerOptions opt;
       opt.head_precision = precision;
       opt.force_head_precision = true;
@@ -372,8 +371,7 @@ TEST(Dispatch, PrunerGivesTheBaselineRowsOnEverySetInEveryPrecision) {
         for (Index b = 0; b < B; ++b) {
           RowMatrixXf o(K, D);
           kept.push_back(
-              pruner.prune(TokenMap<float>(t.row(b * N).data(), N, D), mutable_token_map(o))
-                  .kept);
+              pruner.prune(TokenMap<float>(t.row(b * N).data(), N, D), mutable_token_map(o)).kept);
           single.middleRows(b * K, K) = o;
         }
         pruner.prune_batch(B, token_map(t), mutable_token_map(batch));
@@ -520,7 +518,8 @@ TEST(Dispatch, RankingPassesAreThePlainLoopsOnEverySet) {
         if (n > 0) {
           std::vector<double> got(un);
           k.gather(key.data(), idx.data(), n, got.data());
-          for (std::size_t j = 0; j < un; ++j) ASSERT_EQ(bits(got[j]), bits(key[std::size_t(idx[j])]));
+          for (std::size_t j = 0; j < un; ++j)
+            ASSERT_EQ(bits(got[j]), bits(key[std::size_t(idx[j])]));
           std::vector<double> fin = tied_keys(rng, n, distinct);
           fin[0] = std::numeric_limits<double>::quiet_NaN();
           for (double scale : {0.75, -1.5}) {
@@ -532,7 +531,8 @@ TEST(Dispatch, RankingPassesAreThePlainLoopsOnEverySet) {
             }
             const double got_max = k.scaled_keys(fin.data(), idx.data(), n, scale, got.data());
             ASSERT_EQ(got_max, want_max);
-            for (std::size_t j = 0; j < un; ++j) ASSERT_EQ(bits(got[j]), bits(want[j])) << "j " << j;
+            for (std::size_t j = 0; j < un; ++j)
+              ASSERT_EQ(bits(got[j]), bits(want[j])) << "j " << j;
           }
         }
         // split_band and take_winners on finite keys, thresholds at a key (ties).
@@ -550,7 +550,8 @@ TEST(Dispatch, RankingPassesAreThePlainLoopsOnEverySet) {
             want_above += Index(want_key[i] == inf);
           }
           Index got_above = -1;
-          const Index nb = k.split_band(got_key.data(), n, t + w, t - w, got_band.data(), &got_above);
+          const Index nb =
+              k.split_band(got_key.data(), n, t + w, t - w, got_band.data(), &got_above);
           ASSERT_EQ(nb, Index(want_band.size()));
           ASSERT_EQ(got_above, want_above);
           got_band.resize(std::size_t(nb));
@@ -628,16 +629,20 @@ TEST(Dispatch, ConversionPassesAreThePlainLoopsOnEverySet) {
       // Doubles that round to float (and subnormal floats, −0), floats with ties.
       std::vector<double> d(un);
       for (std::size_t i = 0; i < un; ++i)
-        d[i] = i % 7 == 1 ? 1e-42 * wide(rng) : i % 9 == 4 ? -0.0 : std::ldexp(wide(rng), int(rng() % 40) - 20);
+        d[i] = i % 7 == 1   ? 1e-42 * wide(rng)
+               : i % 9 == 4 ? -0.0
+                            : std::ldexp(wide(rng), int(rng() % 40) - 20);
       std::vector<float> f(un), got_f(un);
       for (std::size_t i = 0; i < un; ++i) f[i] = float(std::round(wide(rng) * 4.0) / 4.0);
       k.narrow(d.data(), n, got_f.data());
-      for (std::size_t i = 0; i < un; ++i) ASSERT_EQ(bits(got_f[i]), bits(float(d[i]))) << "i " << i;
+      for (std::size_t i = 0; i < un; ++i)
+        ASSERT_EQ(bits(got_f[i]), bits(float(d[i]))) << "i " << i;
       std::vector<double> s(un);
       ASSERT_TRUE(k.widen_finite(f.data(), n, s.data()));
       for (std::size_t i = 0; i < un; ++i) ASSERT_EQ(bits(s[i]), bits(double(f[i])));
-      for (float bad : {std::numeric_limits<float>::infinity(), -std::numeric_limits<float>::infinity(),
-                        std::numeric_limits<float>::quiet_NaN()})
+      for (float bad :
+           {std::numeric_limits<float>::infinity(), -std::numeric_limits<float>::infinity(),
+            std::numeric_limits<float>::quiet_NaN()})
         for (std::size_t at : {std::size_t(0), un / 2, un - 1}) {
           if (n == 0) break;
           std::vector<float> g = f;
@@ -678,7 +683,7 @@ TEST(Dispatch, ConversionPassesAreThePlainLoopsOnEverySet) {
 }
 
 // The whole selection on tied scores (a few distinct S_intra values, so the SAW sums and
-// their normalised values tie as well), every set. Without SAW against the naive SPEC
+// their normalised values tie as well), every set. Without SAW against the naive reference
 // implementation (no sum, so no rounding to differ in); with SAW against Selector<double>
 // on the baseline set, whose double sums are the contract's (the float pass must give
 // its indices bit for bit, ties included).
@@ -696,8 +701,8 @@ TEST(Dispatch, TiedScoresKeepTheSameIndicesOnEverySet) {
           inter_d(inter.begin(), inter.end());
       SelectionOptions with_saw, without;
       without.saw.enabled = false;
-      const auto want_plain = oracle::select(layout, intra_d, inter_d,
-                                             default_alpha(layout.num_views()), without.beta, false);
+      const auto want_plain = oracle::select(
+          layout, intra_d, inter_d, default_alpha(layout.num_views()), without.beta, false);
       std::vector<Index> want_saw;
       {
         ForcedSet forced(kBaseline);

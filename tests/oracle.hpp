@@ -1,6 +1,7 @@
 #pragma once
-// Naive reference implementations of SPEC §2–§4, written for clarity, not speed: every
-// fast kernel of the library is checked against these on random inputs.
+// Naive reference implementations of docs/semantics.md (heads, SAW, selection), written
+// for clarity, not speed: every fast kernel of the library is checked against these on
+// random inputs.
 
 #include <algorithm>
 #include <cmath>
@@ -46,8 +47,8 @@ struct Result {
   Index replaced = 0;
 };
 
-/// SPEC §3–§4 with full stable sorts: indices start ascending, and a stable sort by value
-/// descending leaves equal values in ascending index order (the tie rule).
+/// SAW and the selection with full stable sorts: indices start ascending, and a stable sort by
+/// value descending leaves equal values in ascending index order (the tie rule).
 inline Result select(const ViewLayout& layout, std::vector<double> intra, std::vector<double> inter,
                      const std::vector<double>& alpha, double beta, bool saw_on = true,
                      double eps = 0.01, const char* norm = "minmax") {

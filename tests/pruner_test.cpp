@@ -16,7 +16,8 @@ RowMatrixX<S> random_tokens(std::mt19937_64& rng, Index rows, Index cols) {
   return t;
 }
 
-// SPEC §2–§4 from scratch: explicit-loop heads, mean or CLS summaries, oracle selection.
+// Heads, SAW and selection (docs/semantics.md) from scratch: explicit-loop heads, mean or CLS
+// summaries, oracle selection.
 oracle::Result reference(const Heads<double>& h, const ViewLayout& layout, const RowMatrixXd& t,
                          const RowMatrixXd* cls, const SelectionOptions& o) {
   std::vector<double> intra(std::size_t(t.rows()));

@@ -367,8 +367,9 @@ struct Picked {
   std::vector<Index> kept, per_view;
 };
 
-// SPEC §4 by full stable sorts on the raw scores, with the ranking of detail::rank_key:
-// NaN ranks as −inf, −0.0 equals +0.0 (double comparison), ties go to the smaller index.
+// The selection (docs/semantics.md) by full stable sorts on the raw scores, with the
+// ranking of detail::rank_key: NaN ranks as −inf, −0.0 equals +0.0 (double comparison),
+// ties go to the smaller index.
 Picked naive_select(const ViewLayout& layout, const std::vector<double>& refined,
                     const std::vector<double>& inter, const HierarchicalSelector& h) {
   const auto key = [](double x) { return std::isnan(x) ? -INFINITY : x; };
