@@ -97,9 +97,10 @@ void prune_over_floor(benchmark::State& state, const Shape& shape) {
 // The head precisions side by side: each iteration times one prune in fp32, bf16, int8
 // (as a user gets them: each falls back to fp32 where this CPU runs it slower,
 // precision.hpp) and forced bf16 (the emulation: operands rounded, then the fp32 GEMM; on
-// CPUs with AVX-512 BF16 the vdpbf16ps kernel, as unforced bf16), in that order, on the same tokens, so all see the same machine state. Reports the p50
-// (thread CPU time) of each and `fp32/bf16`, `fp32/int8`, `fp32/bf16_forced`: the medians
-// of the per-iteration speed-ups over fp32. The label says what bf16 and int8 ran.
+// CPUs with AVX-512 BF16 the vdpbf16ps kernel, as unforced bf16), in that order, on the same
+// tokens, so all see the same machine state. Reports the p50 (thread CPU time) of each and
+// `fp32/bf16`, `fp32/int8`, `fp32/bf16_forced`: the medians of the per-iteration speed-ups over
+// fp32. The label says what bf16 and int8 ran.
 void prune_precisions(benchmark::State& state, const Shape& shape) {
   const ViewLayout layout = shape.layout();
   const Index N = layout.num_tokens(), D = shape.dim;

@@ -254,8 +254,8 @@ TEST(Cli, TextAndRandomBytesAreNotSafetensorsFiles) {
           "prune --weights " + fixture("heads_gelu.safetensors") + " --tokens " + path}) {
       const CliRun r = bfa_cli(args);
       EXPECT_EQ(r.status, 1) << args;
-      EXPECT_NE(r.err.find(path + ": not a safetensors file"), std::string::npos)
-          << args << "\n" << r.err;
+      EXPECT_NE(r.err.find(path + ": not a safetensors file"), std::string::npos) << args << "\n"
+                                                                                  << r.err;
       EXPECT_EQ(r.err.find("max_header_bytes"), std::string::npos) << r.err;
     }
   }
@@ -272,10 +272,11 @@ TEST(Cli, AnnotateWarnsAboutBoxesBeyondTheImage) {
   CliRun r = bfa_cli(base);  // 160x120 camera boxes read as 112x112 encoder pixels
   ASSERT_EQ(r.status, 0) << r.err;
   EXPECT_NO_THROW(nlohmann::json::parse(r.out));
-  EXPECT_EQ(r.err,
-            "bfa annotate: warning: 1 of 2 boxes of view 0 reach beyond its 112x112 encoder input "
-            "(--grid x --patch; boxes reach x1=150, y1=110): without --camera the boxes are taken "
-            "in encoder pixels and cut off at its edge; boxes in camera pixels need --camera WxH\n");
+  EXPECT_EQ(
+      r.err,
+      "bfa annotate: warning: 1 of 2 boxes of view 0 reach beyond its 112x112 encoder input "
+      "(--grid x --patch; boxes reach x1=150, y1=110): without --camera the boxes are taken "
+      "in encoder pixels and cut off at its edge; boxes in camera pixels need --camera WxH\n");
   r = bfa_cli(base + " --camera 160x120");
   ASSERT_EQ(r.status, 0) << r.err;
   EXPECT_EQ(r.err, "");

@@ -13,7 +13,6 @@
 #include <cstdint>
 #include <cstdlib>
 #include <cstring>
-#include <iterator>
 #include <limits>
 #include <random>
 #include <vector>
@@ -395,10 +394,7 @@ TEST(Dispatch, PrunerGivesTheBaselineRowsOnEverySetInEveryPrecision) {
           ASSERT_EQ(got_kept.size(), want_kept.size());
           for (std::size_t b = 0; b < got_kept.size(); ++b) {
             ASSERT_EQ(got_kept[b].size(), want_kept[b].size());
-            std::vector<Index> common;
-            std::set_intersection(got_kept[b].begin(), got_kept[b].end(), want_kept[b].begin(),
-                                  want_kept[b].end(), std::back_inserter(common));
-            EXPECT_GE(common.size() + 1, want_kept[b].size());
+            EXPECT_LE(oracle::kept_differing(want_kept[b], got_kept[b]), 1);
           }
           ASSERT_TRUE(got_single.rows() == want_single.rows());
           continue;

@@ -15,8 +15,8 @@
 #include <vector>
 
 #include "bfa/detail/dispatch.hpp"
-#include "kernel_override.hpp"
 #include "bfa/detail/quant.hpp"
+#include "kernel_override.hpp"
 
 #if BFA_TEST_AVX512EMU
 namespace bfa::kernels::avx512emu {

@@ -85,6 +85,22 @@ inline Result select(const ViewLayout& layout, std::vector<double> intra, std::v
   return res;
 }
 
+/// How many of the ascending indices `a` are not in the ascending indices `b` (the kept
+/// tokens of one selection that another does not keep).
+inline Index kept_differing(const std::vector<Index>& a, const std::vector<Index>& b) {
+  Index same = 0;
+  for (std::size_t i = 0, j = 0; i < a.size() && j < b.size();) {
+    if (a[i] == b[j]) {
+      ++same, ++i, ++j;
+    } else if (a[i] < b[j]) {
+      ++i;
+    } else {
+      ++j;
+    }
+  }
+  return Index(a.size()) - same;
+}
+
 /// MLP forward with explicit loops, in double.
 template <class Scalar>
 std::vector<double> mlp(const Mlp<Scalar>& m, const std::vector<double>& x) {

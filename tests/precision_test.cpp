@@ -16,6 +16,7 @@
 #include "bfa/pruner.hpp"
 #include "isa_environment.hpp"
 #include "kernel_override.hpp"
+#include "oracle.hpp"
 
 // The reduced-precision heads (precision.hpp, detail/quant.hpp): the kernels against a
 // naive oracle of their formulas on random shapes, hand-worked cases, and what the
@@ -675,25 +676,12 @@ TEST(Precision, KeptTokensStayWithinTheBoundAtPi0) {
   RowMatrixXf t(layout.num_tokens(), D);
   const int observations = 4;
   Index diff_bf16 = 0, diff_int8 = 0;
-  auto differ = [K](const std::vector<Index>& a, const std::vector<Index>& b) {
-    Index same = 0;
-    for (std::size_t i = 0, j = 0; i < a.size() && j < b.size();) {
-      if (a[i] == b[j]) {
-        ++same, ++i, ++j;
-      } else if (a[i] < b[j]) {
-        ++i;
-      } else {
-        ++j;
-      }
-    }
-    return K - same;
-  };
   for (int obs = 0; obs < observations; ++obs) {
     for (Index i = 0; i < t.size(); ++i) t.data()[i] = u(rng);
     const std::vector<Index> ref = fp32.select(token_map(t)).kept;
     ASSERT_EQ(Index(ref.size()), K);
-    diff_bf16 += differ(ref, bf16.select(token_map(t)).kept);
-    diff_int8 += differ(ref, int8.select(token_map(t)).kept);
+    diff_bf16 += oracle::kept_differing(ref, bf16.select(token_map(t)).kept);
+    diff_int8 += oracle::kept_differing(ref, int8.select(token_map(t)).kept);
   }
   // The targets: bf16 mean ≤ 1, int8 mean ≤ 3 differing tokens of K per observation.
   EXPECT_LE(diff_bf16, 1 * observations) << "K = " << K;
@@ -756,20 +744,6 @@ TEST(Precision, FallsBackToFp32WhereTheSetRunsItSlower) {
 }
 
 // --- The fp32 re-scoring of the cut tokens (PrunerOptions::rescore_fraction) ---
-
-Index kept_differing(const std::vector<Index>& a, const std::vector<Index>& b) {
-  Index same = 0;
-  for (std::size_t i = 0, j = 0; i < a.size() && j < b.size();) {
-    if (a[i] == b[j]) {
-      ++same, ++i, ++j;
-    } else if (a[i] < b[j]) {
-      ++i;
-    } else {
-      ++j;
-    }
-  }
-  return Index(a.size()) - same;
-}
 
 Pruner<float> rescoring_pruner(const Heads<float>& heads, const ViewLayout& layout, HeadPrecision p,
                                double fraction, Index batch = 1, Index threads = 1) {
@@ -843,10 +817,10 @@ TEST(Rescore, RestoresTheFp32AnswerWhereInt8AloneFlipsAToken) {
   for (int obs = 0; obs < 10; ++obs) {
     for (Index i = 0; i < t.size(); ++i) t.data()[i] = float(rng() >> 40) * 0x1.0p-24f * 2 - 1;
     const std::vector<Index> ref = fp32.select(token_map(t)).kept;
-    const Index a = kept_differing(ref, alone.select(token_map(t)).kept);
+    const Index a = oracle::kept_differing(ref, alone.select(token_map(t)).kept);
     flips_alone += a;
-    flips_narrow += kept_differing(ref, narrow.select(token_map(t)).kept);
-    flips_all += kept_differing(ref, all.select(token_map(t)).kept);
+    flips_narrow += oracle::kept_differing(ref, narrow.select(token_map(t)).kept);
+    flips_all += oracle::kept_differing(ref, all.select(token_map(t)).kept);
     if (a > 0 && found < 0) {
       found = obs;
       EXPECT_EQ(band.select(token_map(t)).kept, ref) << "observation " << obs;
@@ -1009,9 +983,8 @@ TEST(Precision, PrunerRunsTheExtensionKernels) {
       const Selection ref = fp32.select(map(v));
       const Selection b = bf16.select(map(v));
       scores_differ = scores_differ || b.intra != ref.intra;
-      Index same = 0;
-      for (Index t : b.kept) same += std::binary_search(ref.kept.begin(), ref.kept.end(), t);
-      differ += K - same;
+      ASSERT_EQ(Index(b.kept.size()), K) << e.name;
+      differ += oracle::kept_differing(ref.kept, b.kept);
       const Selection q = int8.select(map(v));
       const Selection qp = int8_plain.select(map(v));
       EXPECT_EQ(q.intra, qp.intra) << e.name;

@@ -226,7 +226,8 @@ TEST(Synthetic, ACarriedObjectLooksAsAtTheGraspInItsWristCamera) {
 // starting-operation, shut (three tenths) while carrying, opening again while retracting.
 TEST(Synthetic, TheFingersShutAtTheGraspInTheirWristCamera) {
   const SceneOptions o = small_scene();
-  const double w = double(o.wrist_grid.cols * o.patch_px), h = double(o.wrist_grid.rows * o.patch_px);
+  const double w = double(o.wrist_grid.cols * o.patch_px),
+               h = double(o.wrist_grid.rows * o.patch_px);
   Index shutting = 0;
   for (std::uint64_t seed = 0; seed < 5; ++seed) {
     const Episode e = make_episode(o, seed);

@@ -186,19 +186,20 @@ static inline __m512i bfa_emu_join_si(__m256i lo, __m256i hi) {
   __builtin_memcpy(reinterpret_cast<char*>(&r) + 32, &hi, 32);
   return r;
 }
-static inline __m512i bfa_emu_dpbusd(__m512i src, __m512i a, __m512i b) {
+// A 512-bit operation as its 256-bit form on each half.
+template <__m256i (*Half)(__m256i, __m256i, __m256i)>
+static inline __m512i bfa_emu_by_halves(__m512i src, __m512i a, __m512i b) {
   __m256i s0, s1, a0, a1, b0, b1;
   bfa_emu_split(&src, &s0, &s1);
   bfa_emu_split(&a, &a0, &a1);
   bfa_emu_split(&b, &b0, &b1);
-  return bfa_emu_join_si(bfa_emu_dpbusd_256(s0, a0, b0), bfa_emu_dpbusd_256(s1, a1, b1));
+  return bfa_emu_join_si(Half(s0, a0, b0), Half(s1, a1, b1));
+}
+static inline __m512i bfa_emu_dpbusd(__m512i src, __m512i a, __m512i b) {
+  return bfa_emu_by_halves<bfa_emu_dpbusd_256>(src, a, b);
 }
 static inline __m512i bfa_emu_dpbusds(__m512i src, __m512i a, __m512i b) {
-  __m256i s0, s1, a0, a1, b0, b1;
-  bfa_emu_split(&src, &s0, &s1);
-  bfa_emu_split(&a, &a0, &a1);
-  bfa_emu_split(&b, &b0, &b1);
-  return bfa_emu_join_si(bfa_emu_dpbusds_256(s0, a0, b0), bfa_emu_dpbusds_256(s1, a1, b1));
+  return bfa_emu_by_halves<bfa_emu_dpbusds_256>(src, a, b);
 }
 
 }  // namespace bfa_emulated

@@ -5,9 +5,9 @@
 #include <cstring>
 
 #include "bfa/detail/dispatch.hpp"
-#include "kernel_override.hpp"
 #include "bfa/detail/quant.hpp"
 #include "bfa/precision.hpp"
+#include "kernel_override.hpp"
 
 namespace bfa {
 namespace kernels {
