@@ -42,8 +42,14 @@ if(BFA_CONSUMER_TESTS)
                    -DWORK=${consumer_work}/package -DPREFIX=${consumer_work}/prefix
                    "-DFLAGS=${consumer_native} ${consumer_asan}"
                    -P ${CMAKE_CURRENT_SOURCE_DIR}/cmake/run_consumer.cmake)
+  # The public headers, as installed, against their recorded list.
+  add_test(NAME consumer.installed_headers
+           COMMAND ${CMAKE_COMMAND} -DPREFIX=${consumer_work}/prefix
+                   -DLISTING=${CMAKE_CURRENT_SOURCE_DIR}/cmake/installed_headers.txt
+                   -P ${CMAKE_CURRENT_SOURCE_DIR}/cmake/check_installed_headers.cmake)
   set_tests_properties(consumer.install PROPERTIES FIXTURES_SETUP bfa_installed)
-  set_tests_properties(consumer.find_package PROPERTIES FIXTURES_REQUIRED bfa_installed)
+  set_tests_properties(consumer.find_package consumer.installed_headers
+                       PROPERTIES FIXTURES_REQUIRED bfa_installed)
   set_tests_properties(consumer.add_subdirectory consumer.find_package PROPERTIES TIMEOUT 900)
 endif()
 
