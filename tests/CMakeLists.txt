@@ -47,9 +47,18 @@ if(BFA_CONSUMER_TESTS)
            COMMAND ${CMAKE_COMMAND} -DPREFIX=${consumer_work}/prefix
                    -DLISTING=${CMAKE_CURRENT_SOURCE_DIR}/cmake/installed_headers.txt
                    -P ${CMAKE_CURRENT_SOURCE_DIR}/cmake/check_installed_headers.cmake)
+  set(consumer_checks consumer.find_package consumer.installed_headers)
+  # The Python package, as installed: its files, `import bfa` without torch, bfa.torch.
+  if(TARGET bfa_python AND BFA_INSTALL)
+    add_test(NAME consumer.python_package
+             COMMAND ${BFA_PYTHON_EXECUTABLE} ${CMAKE_CURRENT_SOURCE_DIR}/cmake/check_installed_python.py
+                     ${consumer_work}/prefix/${BFA_PYTHON_INSTALL_DIR}/bfa ${PROJECT_SOURCE_DIR}/python/bfa)
+    set_tests_properties(consumer.python_package PROPERTIES
+                         SKIP_REGULAR_EXPRESSION "skipped:" ENVIRONMENT "PYTHONDONTWRITEBYTECODE=1")
+    list(APPEND consumer_checks consumer.python_package)
+  endif()
   set_tests_properties(consumer.install PROPERTIES FIXTURES_SETUP bfa_installed)
-  set_tests_properties(consumer.find_package consumer.installed_headers
-                       PROPERTIES FIXTURES_REQUIRED bfa_installed)
+  set_tests_properties(${consumer_checks} PROPERTIES FIXTURES_REQUIRED bfa_installed)
   set_tests_properties(consumer.add_subdirectory consumer.find_package PROPERTIES TIMEOUT 900)
 endif()
 

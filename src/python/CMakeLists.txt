@@ -35,18 +35,32 @@ target_include_directories(bfa_python PRIVATE
 target_link_libraries(bfa_python PRIVATE bfa_episode_files bfa::bfa bfa::viz CLI11::CLI11 nlohmann_json::nlohmann_json)
 target_compile_options(bfa_python PRIVATE $<$<CXX_COMPILER_ID:GNU,Clang>:-Wall -Wextra>)
 
-# The pure-Python files, linked next to the extension (edits show without a rebuild; a new
-# file is picked up at the next build through CONFIGURE_DEPENDS).
-file(GLOB bfa_python_sources CONFIGURE_DEPENDS ${PROJECT_SOURCE_DIR}/python/bfa/*.py)
+# The pure-Python files, python/bfa/**/*.py (subpackages such as bfa.torch included), each
+# linked at its place next to the extension (edits show without a rebuild; a new file is
+# picked up at the next build through CONFIGURE_DEPENDS, and a link whose file is gone is
+# removed) and installed at the same place under the package.
+set(python_source_dir ${PROJECT_SOURCE_DIR}/python/bfa)
+file(GLOB_RECURSE bfa_python_sources RELATIVE ${python_source_dir} CONFIGURE_DEPENDS
+     ${python_source_dir}/*.py)
 file(MAKE_DIRECTORY ${package_dir})
-foreach(src IN LISTS bfa_python_sources)
-  get_filename_component(name ${src} NAME)
-  file(CREATE_LINK ${src} ${package_dir}/${name} SYMBOLIC)
+file(GLOB_RECURSE bfa_python_links LIST_DIRECTORIES false ${package_dir}/*.py)
+foreach(link IN LISTS bfa_python_links)
+  if(IS_SYMLINK ${link} AND NOT EXISTS ${link})
+    file(REMOVE ${link})
+  endif()
+endforeach()
+foreach(rel IN LISTS bfa_python_sources)
+  get_filename_component(subdir ${rel} DIRECTORY)
+  file(MAKE_DIRECTORY ${package_dir}/${subdir})
+  file(CREATE_LINK ${python_source_dir}/${rel} ${package_dir}/${rel} SYMBOLIC)
 endforeach()
 
 if(BFA_INSTALL)
   install(TARGETS bfa_python LIBRARY DESTINATION ${BFA_PYTHON_INSTALL_DIR}/bfa)
-  install(FILES ${bfa_python_sources} DESTINATION ${BFA_PYTHON_INSTALL_DIR}/bfa)
+  foreach(rel IN LISTS bfa_python_sources)
+    get_filename_component(subdir ${rel} DIRECTORY)
+    install(FILES ${python_source_dir}/${rel} DESTINATION ${BFA_PYTHON_INSTALL_DIR}/bfa/${subdir})
+  endforeach()
 endif()
 
 # The pytest suite (tests/python), run by ctest with the build tree on PYTHONPATH. pytest

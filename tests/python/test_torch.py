@@ -8,7 +8,10 @@ when it is not built.
 import json
 import math
 import os
+import pickle
+import pickletools
 import subprocess
+import sys
 
 import pytest
 
@@ -48,6 +51,36 @@ def _write_tokens(path, layout, tokens, cls=None):
 def _seeded(seed, *args, dtype=torch.float64, **kwargs):
     torch.manual_seed(seed)
     return bt.Heads(*args, **kwargs).to(dtype)
+
+
+# ------------------------------------------------------------------------------------
+# The package: torch only where bfa.torch is imported, its names bfa.torch's own
+# ------------------------------------------------------------------------------------
+
+
+def test_import_bfa_does_not_import_torch():
+    code = "import sys, bfa; assert 'torch' not in sys.modules, 'import bfa imported torch'"
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+
+
+def test_pickles_name_the_classes_by_bfa_torch():
+    """A pickle (torch.save of a whole module, say) stores a class by its __module__: it is
+    bfa.torch for every public class, whichever of the package's files defines it."""
+    h = _seeded(1, 4, 2, None, (3,), (2,))
+    parts = bt.AuxLoss(torch.tensor(1.0), torch.tensor(2.0), torch.tensor(3.0))
+    for obj, cls in ((h, "Heads"), (parts, "AuxLoss")):
+        data = pickle.dumps(obj, protocol=2)
+        classes = {str(arg) for op, arg, _ in pickletools.genops(data) if op.name == "GLOBAL"}
+        assert f"bfa.torch {cls}" in classes
+        assert not any(c.startswith("bfa.torch.") for c in classes), classes
+    again = pickle.loads(pickle.dumps(h))
+    assert type(again) is bt.Heads
+    assert all(torch.equal(v, again.state_dict()[k]) for k, v in h.state_dict().items())
+    for name in bt.__all__:
+        obj = getattr(bt, name)
+        if callable(obj):
+            assert obj.__module__ == "bfa.torch", name
 
 
 # ------------------------------------------------------------------------------------
