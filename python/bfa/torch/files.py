@@ -15,7 +15,7 @@ import torch
 from torch import nn
 
 from ._common import _core
-from .heads import Heads, _activation_module, _describe, _HeadsInfo, _parse_activation
+from .heads import Heads, _describe, _HeadsInfo, _parse_activation, _sequential
 
 _DTYPE_CODES = {
     torch.float32: "F32",
@@ -24,6 +24,8 @@ _DTYPE_CODES = {
     torch.bfloat16: "BF16",
 }
 _CODE_DTYPES = {code: dtype for dtype, code in _DTYPE_CODES.items()}
+# A stored dtype by its code or its torch name: "F32" or "float32", ...
+_NAMED_DTYPES = {**_CODE_DTYPES, **{str(dtype).split(".")[-1]: dtype for dtype in _DTYPE_CODES}}
 _ELEMENT_SIZE = {"F32": 4, "F64": 8, "F16": 2, "BF16": 2}
 
 
@@ -78,12 +80,9 @@ def _stored_dtype(dtype: Any) -> Optional[torch.dtype]:
     if dtype is None:
         return None
     if isinstance(dtype, str):
-        lookup = {"F32": torch.float32, "F64": torch.float64, "F16": torch.float16, "BF16": torch.bfloat16,
-                  "float32": torch.float32, "float64": torch.float64, "float16": torch.float16,
-                  "bfloat16": torch.bfloat16}
-        if dtype not in lookup:
+        if dtype not in _NAMED_DTYPES:
             raise ValueError(f"dtype '{dtype}' is not one bfa stores (float32, float64, float16, bfloat16)")
-        return lookup[dtype]
+        return _NAMED_DTYPES[dtype]
     if not isinstance(dtype, torch.dtype):
         raise TypeError(f"dtype must be a torch.dtype or None, got {type(dtype).__name__}")
     if dtype not in _DTYPE_CODES:
@@ -132,7 +131,13 @@ def save_heads(heads: nn.Module, path: Any, *, dtype: Any = None) -> None:
     stored = _stored_dtype(dtype)
     if not isinstance(path, (str, bytes, os.PathLike)):
         raise TypeError(f"path must be a str or os.PathLike, got {type(path).__name__}")
-    _write_safetensors(path, _head_tensors(info, stored), {"activation": info.activation})
+    _write_heads(path, info, stored)
+
+
+def _write_heads(path: Any, info: _HeadsInfo, dtype: Optional[torch.dtype]) -> None:
+    """The heads file of described heads: their Linear layers' tensors (in `dtype`, or each
+    in its own when None) and the activation in __metadata__."""
+    _write_safetensors(path, _head_tensors(info, dtype), {"activation": info.activation})
 
 
 def _read_safetensors(path: Any) -> Tuple[dict, dict]:
@@ -208,7 +213,7 @@ def _read_mlp(tensors: dict, prefix: str, activation: str, name: str, dtype: Any
         layers.setdefault(int(index), {})[field] = t
     if not layers:
         raise ValueError(f"{name}: has no {prefix}.{{k}}.weight tensor (the {prefix} head is missing)")
-    modules: list = []
+    linears = []
     previous = None
     for k in sorted(layers):
         fields = layers[k]
@@ -225,19 +230,14 @@ def _read_mlp(tensors: dict, prefix: str, activation: str, name: str, dtype: Any
         b = fields.get("bias")
         if b is not None and list(b.shape) != [w.shape[0]]:
             raise ValueError(f"{name}: tensor '{prefix}.{k}.bias' has shape {list(b.shape)} but must be [{w.shape[0]}]")
-        # Pad to index k: the activation first, then identities (a Dropout's place, say).
-        if modules:
-            modules.append(_activation_module(activation))
-        while len(modules) < k:
-            modules.append(nn.Identity())
         layer = nn.Linear(w.shape[1], w.shape[0], bias=b is not None, dtype=dtype or w.dtype)
         with torch.no_grad():
             layer.weight.copy_(w)
             if b is not None:
                 layer.bias.copy_(b)
-        modules.append(layer)
+        linears.append((k, layer))
         previous = w.shape[0]
-    return nn.Sequential(*modules)
+    return _sequential(linears, activation)
 
 
 def load_heads(path: Any, *, dtype: Optional[torch.dtype] = None) -> Heads:

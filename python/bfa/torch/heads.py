@@ -59,14 +59,23 @@ def _check_widths(hidden: Any, what: str) -> Tuple[int, ...]:
     return tuple(_check_count(h, f"{what}[{i}]") for i, h in enumerate(hidden))
 
 
+def _sequential(layers: Sequence[Tuple[int, nn.Linear]], activation: str) -> nn.Sequential:
+    """nn.Sequential of (index, Linear) pairs in order: the activation right after each layer
+    but the last, then nn.Identity up to the next layer's index (where a Dropout stood, say)."""
+    modules: list = []
+    for index, layer in layers:
+        if modules:
+            modules.append(_activation_module(activation))
+        while len(modules) < index:
+            modules.append(nn.Identity())
+        modules.append(layer)
+    return nn.Sequential(*modules)
+
+
 def _mlp(widths: Sequence[int], activation: str, **factory: Any) -> nn.Sequential:
     """Sequential(Linear, act, Linear, ..., Linear): Linear layers at indices 0, 2, 4, ..."""
-    modules = []
-    for k in range(len(widths) - 1):
-        if k > 0:
-            modules.append(_activation_module(activation))
-        modules.append(nn.Linear(widths[k], widths[k + 1], **factory))
-    return nn.Sequential(*modules)
+    layers = [nn.Linear(widths[k], widths[k + 1], **factory) for k in range(len(widths) - 1)]
+    return _sequential([(2 * k, layer) for k, layer in enumerate(layers)], activation)
 
 
 class _MlpInfo(NamedTuple):

@@ -13,7 +13,7 @@ import torch
 from torch import nn
 
 from ._common import _check_count, _core, _view_grids
-from .files import _head_tensors, _write_safetensors
+from .files import _write_heads
 from .heads import _describe, _HeadsInfo, _param_dtype
 
 
@@ -53,7 +53,7 @@ def _export(heads: nn.Module, info: _HeadsInfo):
     core = _core()
     with tempfile.TemporaryDirectory(prefix="bfa-heads-") as d:
         path = os.path.join(d, "heads.safetensors")
-        _write_safetensors(path, _head_tensors(info, None), {"activation": info.activation})
+        _write_heads(path, info, None)
         return core.Heads.load(path)
 
 
@@ -128,18 +128,12 @@ def prune(
         configuration once.
     """
     core = _core()
-    if not isinstance(tokens, torch.Tensor):
-        raise TypeError(f"tokens must be a torch.Tensor, got {type(tokens).__name__}")
-    if tokens.device.type != "cpu":
-        raise ValueError(f"tokens must be in CPU memory, got device {tokens.device} (move them with .cpu())")
+    _check_cpu_tensor(tokens, "tokens", hint=" (move them with .cpu())")
     if tokens.dim() not in (2, 3):
         raise ValueError(f"tokens must be [N, D] or [B, N, D], got shape {list(tokens.shape)}")
     for name, t in (("cls", cls), ("out", out)):
         if t is not None:
-            if not isinstance(t, torch.Tensor):
-                raise TypeError(f"{name} must be a torch.Tensor or None, got {type(t).__name__}")
-            if t.device.type != "cpu":
-                raise ValueError(f"{name} must be in CPU memory, got device {t.device}")
+            _check_cpu_tensor(t, name, expected="a torch.Tensor or None")
     unknown = set(selection) - set(_OPTION_NAMES)
     if unknown:
         raise TypeError(f"prune() got unexpected keyword arguments {sorted(unknown)}")
@@ -189,6 +183,14 @@ def prune(
     kept = torch.empty(len(sel.kept), dtype=torch.int64)
     kept.numpy()[:] = sel.kept
     return Pruned(_as_tensor(pruned), kept, sel)
+
+
+def _check_cpu_tensor(t: Any, what: str, *, expected: str = "a torch.Tensor", hint: str = "") -> None:
+    """Checks that `t` is a torch tensor in CPU memory, the only memory bfa.Pruner reads."""
+    if not isinstance(t, torch.Tensor):
+        raise TypeError(f"{what} must be {expected}, got {type(t).__name__}")
+    if t.device.type != "cpu":
+        raise ValueError(f"{what} must be in CPU memory, got device {t.device}{hint}")
 
 
 def _as_tensor(a: Any) -> torch.Tensor:
