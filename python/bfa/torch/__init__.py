@@ -23,7 +23,7 @@ of rows to their Scalar.
 
 # The package follows the sections of docs/python-torch.md: heads.py (Heads, the MLPs of the
 # form bfa computes), loss.py (aux_loss), files.py (save_heads, load_heads, the safetensors
-# reader and writer), prune.py (prune through the compiled module, to_bfa_heads); _common.py
+# reader and writer), pruning.py (prune through the compiled module, to_bfa_heads); _common.py
 # holds the checks several of them share. Every public name's __module__ is bfa.torch, the
 # name users import it by: reprs, pickles (torch.save of a whole module) and the public API
 # listing say bfa.torch.Heads whichever file defines it. The tests reach two private names
@@ -32,7 +32,7 @@ of rows to their Scalar.
 from .files import _write_safetensors, from_bfa_heads, load_heads, save_heads  # noqa: F401
 from .heads import ACTIVATIONS, Heads
 from .loss import AuxLoss, aux_loss
-from .prune import Pruned, _converted, prune, to_bfa_heads  # noqa: F401
+from .pruning import Pruned, _converted, prune, to_bfa_heads  # noqa: F401
 
 __all__ = [
     "ACTIVATIONS",
