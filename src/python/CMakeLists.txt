@@ -5,8 +5,11 @@
 #                (PYTHONPATH=${PROJECT_BINARY_DIR}/python)
 #   install      ${CMAKE_INSTALL_PREFIX}/${BFA_PYTHON_INSTALL_DIR}/bfa/
 #
-# Two translation units, the core classes and the rest of the API, plus the CLI's episode
-# files (bfa_episode_files, shared with the CLI, so the module reads what the CLI writes).
+# One binding file per concept, named after the header it binds (layout.cpp binds
+# include/bfa/layout.hpp, io.cpp the files of include/bfa/io/ and the CLI's episode files),
+# with arrays.cpp (array exchange) and module.cpp (PYBIND11_MODULE, calling each file's
+# bind_* in order); module.hpp declares them. The CLI's episode files come from
+# bfa_episode_files, shared with the CLI, so the module reads what the CLI writes.
 set(BFA_PYTHON_EXECUTABLE /usr/bin/python3 CACHE FILEPATH
     "Python interpreter the module is built for (Debian's, with numpy)")
 set(BFA_PYTHON_INSTALL_DIR lib/python3/dist-packages CACHE STRING
@@ -25,8 +28,18 @@ endif()
 
 set(package_dir ${PROJECT_BINARY_DIR}/python/bfa)
 pybind11_add_module(bfa_python MODULE
-  module_core.cpp
-  module_extra.cpp)
+  module.cpp
+  arrays.cpp
+  error.cpp
+  layout.cpp
+  selection.cpp
+  heads.cpp
+  pruner.cpp
+  train.cpp
+  strategies.cpp
+  annotate.cpp
+  io.cpp
+  viz.cpp)
 set_target_properties(bfa_python PROPERTIES
   OUTPUT_NAME _bfa
   LIBRARY_OUTPUT_DIRECTORY ${package_dir})

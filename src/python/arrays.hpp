@@ -10,6 +10,7 @@
 #include <Eigen/Core>
 #include <cstdint>
 #include <cstring>
+#include <memory>
 #include <string>
 #include <vector>
 
@@ -98,6 +99,31 @@ py::array_t<Scalar> to_numpy(const RowMatrixX<Scalar>& m) {
 
 /// numpy dtype object of an element type (bf16: none; use torch for that).
 py::dtype numpy_dtype(Dtype d);
+
+/// A new output array like `like` (a torch tensor: `like.new_empty`, same dtype; otherwise
+/// numpy of `dtype`), shaped as given.
+py::object new_output(const py::handle& like, Dtype dtype, std::vector<py::ssize_t> shape);
+
+/// view_array when `obj` offers DLPack or the buffer protocol; anything else (lists, tuples,
+/// scalars) through numpy.asarray. TypeError unless the result holds numbers.
+ArrayView view_or_asarray(const py::handle& obj, const char* name);
+
+/// A row-major copy of any strided numeric array, converted to Out (float or double).
+/// @throws py::type_error unless the array holds numbers (float, int or bool).
+template <class Out>
+std::vector<Out> copy_all(const ArrayView& a);
+extern template std::vector<float> copy_all<float>(const ArrayView& a);
+extern template std::vector<double> copy_all<double>(const ArrayView& a);
+
+// ---- for the messages of every binding file
+
+/// "[2, 3]": a shape or strides as the messages write them.
+std::string shape_string(const std::vector<std::int64_t>& s);
+/// The Python type name of `obj` (its __qualname__).
+std::string type_name(const py::handle& obj);
+/// Raise ValueError / TypeError with `m`.
+[[noreturn]] void value_error(const std::string& m);
+[[noreturn]] void type_error(const std::string& m);
 
 /// Calls f(T*) with T the C++ type of a float dtype.
 template <class F>
