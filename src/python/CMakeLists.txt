@@ -28,21 +28,22 @@ endif()
 
 set(package_dir ${PROJECT_BINARY_DIR}/python/bfa)
 pybind11_add_module(bfa_python MODULE
-  module.cpp
+  annotate.cpp
   arrays.cpp
   error.cpp
-  layout.cpp
-  selection.cpp
   heads.cpp
-  pruner.cpp
-  train.cpp
-  strategies.cpp
-  annotate.cpp
   io.cpp
+  layout.cpp
+  module.cpp
+  pruner.cpp
+  selection.cpp
+  strategies.cpp
+  train.cpp
   viz.cpp)
 set_target_properties(bfa_python PROPERTIES
   OUTPUT_NAME _bfa
-  LIBRARY_OUTPUT_DIRECTORY ${package_dir})
+  LIBRARY_OUTPUT_DIRECTORY ${package_dir}
+  UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 6)
 target_include_directories(bfa_python PRIVATE
   ${CMAKE_CURRENT_SOURCE_DIR} ${PROJECT_SOURCE_DIR}/src/cli ${BFA_DLPACK_INCLUDE_DIR})
 target_link_libraries(bfa_python PRIVATE bfa_episode_files bfa::bfa bfa::viz CLI11::CLI11 nlohmann_json::nlohmann_json)
