@@ -97,6 +97,11 @@ py::array_t<Scalar> to_numpy(const RowMatrixX<Scalar>& m) {
   return to_numpy(m.data(), {py::ssize_t(m.rows()), py::ssize_t(m.cols())});
 }
 
+/// Python bytes holding a copy of `b` (encoded files: PNG, SVG, PDF, safetensors).
+inline py::bytes to_bytes(const std::vector<std::uint8_t>& b) {
+  return py::bytes(reinterpret_cast<const char*>(b.data()), b.size());
+}
+
 /// numpy dtype object of an element type (bf16: none; use torch for that).
 py::dtype numpy_dtype(Dtype d);
 

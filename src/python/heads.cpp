@@ -28,12 +28,7 @@ py::dict heads_to_tensors(const Heads<double>& h) {
   io::add_heads(w, h, io::Dtype::F64);
   const io::SafetensorsFile f = io::SafetensorsFile::from_memory(w.to_bytes(), "<heads>");
   py::dict out;
-  for (const io::TensorInfo& t : f.tensors()) {
-    std::vector<py::ssize_t> shape(t.shape.begin(), t.shape.end());
-    py::array_t<double> a(shape);
-    f.view(t.name).copy_to(a.mutable_data());
-    out[py::str(t.name)] = a;
-  }
+  for (const io::TensorInfo& t : f.tensors()) out[py::str(t.name)] = tensor_array(f.view(t.name));
   return out;
 }
 

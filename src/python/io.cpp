@@ -26,6 +26,13 @@ io::Dtype parse_stored(const std::string& name) {
   value_error("dtype must be F32, F64, F16 or BF16, got '" + name + "'");
 }
 
+py::array_t<double> tensor_array(const io::TensorView& v) {
+  std::vector<py::ssize_t> shape(v.shape().begin(), v.shape().end());
+  py::array_t<double> a(shape);
+  v.copy_to(a.mutable_data());
+  return a;
+}
+
 namespace {
 
 struct PyTokenFile {
@@ -239,11 +246,7 @@ tensors: the names; metadata: dict; tensor(name): float64 numpy copy; indices(na
       .def(
           "tensor",
           [](const io::SafetensorsFile& f, const std::string& n) {
-            const io::TensorView v = f.view(n);
-            std::vector<py::ssize_t> shape(v.shape().begin(), v.shape().end());
-            py::array_t<double> a(shape);
-            v.copy_to(a.mutable_data());
-            return a;
+            return tensor_array(f.view(n));
           },
           py::arg("name"), "The tensor as a float64 numpy array.")
       .def(
@@ -269,11 +272,7 @@ tensors: the names; metadata: dict; tensor(name): float64 numpy copy; indices(na
           py::arg("name"), py::arg("array"), py::arg("dtype") = "F32",
           "Adds a tensor (any numeric array), stored as F32, F64, F16 or BF16.")
       .def("set_metadata", &io::SafetensorsWriter::set_metadata, py::arg("key"), py::arg("value"))
-      .def("to_bytes",
-           [](const io::SafetensorsWriter& w) {
-             const std::vector<std::uint8_t> b = w.to_bytes();
-             return py::bytes(reinterpret_cast<const char*>(b.data()), b.size());
-           })
+      .def("to_bytes", [](const io::SafetensorsWriter& w) { return to_bytes(w.to_bytes()); })
       .def("write", &io::SafetensorsWriter::write, py::arg("path"));
 }
 

@@ -24,6 +24,12 @@ py::tuple from_grid(const Grid& g) {
   return py::make_tuple(g.rows, g.cols);
 }
 
+py::list from_grids(const std::vector<Grid>& grids) {
+  py::list out;
+  for (const Grid& g : grids) out.append(from_grid(g));
+  return out;
+}
+
 namespace {
 
 // Numbers as std::vector<Index> (grids, hidden widths).
@@ -65,13 +71,7 @@ Token n of view v sits at (r, c) with n = r*W_v + c; its global index is g = off
       .def_property_readonly("num_views", &ViewLayout::num_views, "V")
       .def_property_readonly("num_tokens", &ViewLayout::num_tokens, "N = sum of H_v*W_v")
       .def_property_readonly(
-          "grids",
-          [](const ViewLayout& l) {
-            py::list out;
-            for (const Grid& g : l.grids()) out.append(py::make_tuple(g.rows, g.cols));
-            return out;
-          },
-          "[(H_v, W_v), ...]")
+          "grids", [](const ViewLayout& l) { return from_grids(l.grids()); }, "[(H_v, W_v), ...]")
       .def(
           "offset",
           [](const ViewLayout& l, Index v) {

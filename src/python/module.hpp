@@ -4,6 +4,7 @@
 // that more than one of them uses. module.cpp calls the bind_* in the order below: a type
 // is registered before the functions whose signatures name it (pybind11 writes the C++ name
 // of a type not yet registered into a signature).
+#include <pybind11/numpy.h>
 #include <pybind11/pybind11.h>
 
 #include <string>
@@ -77,12 +78,15 @@ struct PyHeads {
 
 /// (rows, cols) integers -> Grid; TypeError naming `name` otherwise (layout.cpp).
 Grid to_grid(const py::handle& obj, const char* name);
-/// Grid -> (rows, cols) (layout.cpp).
+/// Grid -> (rows, cols), and grids -> [(rows, cols), ...] (layout.cpp).
 py::tuple from_grid(const Grid& g);
+py::list from_grids(const std::vector<Grid>& grids);
 /// A PatchSize, an int (square) or (width, height) -> PatchSize (annotate.cpp).
 PatchSize to_patch(const py::handle& obj);
 
 /// "F32", "F16", "BF16", "F64" (case-insensitive) -> Dtype (io.cpp).
 io::Dtype parse_stored(const std::string& name);
+/// A float64 numpy copy of a stored tensor, in its shape (io.cpp).
+py::array_t<double> tensor_array(const io::TensorView& v);
 
 }  // namespace bfa::python

@@ -108,11 +108,7 @@ strategies that do not use them.
                              [](const StrategyResult& r) { return to_numpy(r.kept_per_view); })
       .def_property_readonly("pooled", [](const StrategyResult& r) { return to_numpy(r.pooled); })
       .def_property_readonly("pooled_grids",
-                             [](const StrategyResult& r) {
-                               py::list l;
-                               for (const Grid& g : r.pooled_grids) l.append(from_grid(g));
-                               return l;
-                             })
+                             [](const StrategyResult& r) { return from_grids(r.pooled_grids); })
       .def_property_readonly("intra", [](const StrategyResult& r) { return to_numpy(r.intra); })
       .def_property_readonly("refined", [](const StrategyResult& r) { return to_numpy(r.refined); })
       .def_property_readonly("inter", [](const StrategyResult& r) { return to_numpy(r.inter); })
@@ -163,11 +159,7 @@ as float32, tokens [N, D]) and returns a StrategyResult.
         "view_budget's split of `budget` tokens over the views in proportion to `weights`.");
   m.def(
       "pool_target_grids",
-      [](const ViewLayout& l, Index budget) {
-        py::list out;
-        for (const Grid& g : pool_target_grids(l, budget)) out.append(from_grid(g));
-        return out;
-      },
+      [](const ViewLayout& l, Index budget) { return from_grids(pool_target_grids(l, budget)); },
       py::arg("layout"), py::arg("budget"), "pool's per-view target grids for a budget.");
 }
 

@@ -45,6 +45,22 @@ Batched batched(const py::handle& obj, const char* name, int base_ndim, bool bat
   return b;
 }
 
+// Labelled observations, read in this order: tokens [(B,) N, D], patch_labels [(B,) N],
+// view_labels [(B,) V] and cls [(B,) V, D_c] unless None.
+struct Labelled {
+  Batched tokens, patch_labels, view_labels;
+  std::optional<Batched> cls;
+};
+
+Labelled labelled(const py::handle& tokens, const py::handle& patch_labels,
+                  const py::handle& view_labels, const py::handle& cls, bool batched_input) {
+  Labelled l{batched(tokens, "tokens", 2, batched_input),
+             batched(patch_labels, "patch_labels", 1, batched_input),
+             batched(view_labels, "view_labels", 1, batched_input), std::nullopt};
+  if (!cls.is_none()) l.cls = batched(cls, "cls", 2, batched_input);
+  return l;
+}
+
 PyAuxLoss py_aux_loss(const PyHeads& heads, const py::handle& tokens,
                       const py::handle& patch_labels, const py::handle& view_labels,
                       const ViewLayout& layout, const py::handle& cls, double lambda_inter,
@@ -54,11 +70,9 @@ PyAuxLoss py_aux_loss(const PyHeads& heads, const py::handle& tokens,
   if (probe.ndim() != 2 && probe.ndim() != 3)
     value_error("tokens must be [N, D] or [B, N, D], got shape " + probe.shape_text());
   const bool is_batch = probe.ndim() == 3;
-  const Batched tk = batched(tokens, "tokens", 2, is_batch);
-  const Batched pl = batched(patch_labels, "patch_labels", 1, is_batch);
-  const Batched vl = batched(view_labels, "view_labels", 1, is_batch);
-  std::optional<Batched> cl;
-  if (!cls.is_none()) cl = batched(cls, "cls", 2, is_batch);
+  const Labelled in = labelled(tokens, patch_labels, view_labels, cls, is_batch);
+  const Batched &tk = in.tokens, &pl = in.patch_labels, &vl = in.view_labels;
+  const std::optional<Batched>& cl = in.cls;
   const Index B = tk.batch;
   for (const auto* x : {&pl, &vl})
     if (x->batch != B)
@@ -139,11 +153,9 @@ struct PyDataset {
 PyDataset make_dataset(const ViewLayout& layout, const py::handle& tokens,
                        const py::handle& patch_labels, const py::handle& view_labels,
                        const py::handle& cls) {
-  const Batched tk = batched(tokens, "tokens", 2, true);
-  const Batched pl = batched(patch_labels, "patch_labels", 1, true);
-  const Batched vl = batched(view_labels, "view_labels", 1, true);
-  std::optional<Batched> cl;
-  if (!cls.is_none()) cl = batched(cls, "cls", 2, true);
+  const Labelled in = labelled(tokens, patch_labels, view_labels, cls, true);
+  const Batched &tk = in.tokens, &pl = in.patch_labels, &vl = in.view_labels;
+  const std::optional<Batched>& cl = in.cls;
   const Index E = tk.batch;
   if (pl.batch != E || vl.batch != E || (cl && cl->batch != E))
     value_error("tokens hold E=" + std::to_string(E) +

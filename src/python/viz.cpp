@@ -27,6 +27,20 @@ py::array_t<std::uint8_t> image_pixels(const viz::Image& im) {
   return to_numpy(im.rgb.data(), {py::ssize_t(im.height), py::ssize_t(im.width), 3});
 }
 
+// Kept global indices (any numeric array) for the overlays.
+std::vector<Index> kept_indices(const py::handle& kept) {
+  const Doubles d = to_doubles(kept, "kept");
+  return std::vector<Index>(d.values.begin(), d.values.end());
+}
+
+// S_inter of an episode, [frames, views], for the timelines.
+Doubles timeline_scores(const py::handle& scores) {
+  Doubles d = to_doubles(scores, "scores");
+  if (d.shape.size() != 2)
+    value_error("scores must be [frames, views], got shape " + shape_string(d.shape));
+  return d;
+}
+
 std::vector<viz::Image> to_images(const py::iterable& images) {
   std::vector<viz::Image> out;
   for (const py::handle im : images)
@@ -72,11 +86,7 @@ void bind_viz(py::module_& m) {
         return im.pixel(x, y);
       });
   v.def(
-      "encode_png",
-      [](const viz::Image& im) {
-        const auto b = viz::encode_png(im);
-        return py::bytes(reinterpret_cast<const char*>(b.data()), b.size());
-      },
+      "encode_png", [](const viz::Image& im) { return to_bytes(viz::encode_png(im)); },
       py::arg("image"));
   v.def("write_png", &viz::write_png, py::arg("path"), py::arg("image"));
   v.def("read_png", &viz::read_png, py::arg("path"));
@@ -148,8 +158,7 @@ void bind_viz(py::module_& m) {
       .def(
           "encode",
           [](const viz::Figure& f, const std::string& format) {
-            const auto b = f.encode(viz::parse_file_format(format));
-            return py::bytes(reinterpret_cast<const char*>(b.data()), b.size());
+            return to_bytes(f.encode(viz::parse_file_format(format)));
           },
           py::arg("format") = "png")
       .def(
@@ -248,8 +257,7 @@ void bind_viz(py::module_& m) {
       "kept_overlay_figure",
       [](const ViewLayout& layout, const py::handle& kept, const py::iterable& images,
          const viz::OverlayOptions& options) {
-        const Doubles d = to_doubles(kept, "kept");
-        std::vector<Index> k(d.values.begin(), d.values.end());
+        const std::vector<Index> k = kept_indices(kept);
         return viz::kept_overlay_figure(layout, k.data(), k.size(), to_images(images), options);
       },
       py::arg("layout"), py::arg("kept"), py::arg("images") = py::list(),
@@ -257,9 +265,7 @@ void bind_viz(py::module_& m) {
   v.def(
       "inter_timeline_figure",
       [](const py::handle& scores, const viz::TimelineOptions& options) {
-        const Doubles d = to_doubles(scores, "scores");
-        if (d.shape.size() != 2)
-          value_error("scores must be [frames, views], got shape " + shape_string(d.shape));
+        const Doubles d = timeline_scores(scores);
         return viz::inter_timeline_figure(d.values.data(), d.shape[0], d.shape[1], options);
       },
       py::arg("scores"), py::arg("options") = viz::TimelineOptions(),
@@ -268,8 +274,7 @@ void bind_viz(py::module_& m) {
       "render_kept_overlay",
       [](const ViewLayout& layout, const py::handle& kept, const py::iterable& images,
          const viz::OverlayOptions& options) {
-        const Doubles d = to_doubles(kept, "kept");
-        std::vector<Index> k(d.values.begin(), d.values.end());
+        const std::vector<Index> k = kept_indices(kept);
         return viz::render_kept_overlay(layout, k, to_images(images), options);
       },
       py::arg("layout"), py::arg("kept"), py::arg("images") = py::list(),
@@ -278,9 +283,7 @@ void bind_viz(py::module_& m) {
   v.def(
       "render_inter_timeline",
       [](const py::handle& scores, const viz::TimelineOptions& options) {
-        const Doubles d = to_doubles(scores, "scores");
-        if (d.shape.size() != 2)
-          value_error("scores must be [frames, views], got shape " + shape_string(d.shape));
+        const Doubles d = timeline_scores(scores);
         return viz::render_inter_timeline(d.values.data(), d.shape[0], d.shape[1], options);
       },
       py::arg("scores"), py::arg("options") = viz::TimelineOptions(),

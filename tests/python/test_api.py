@@ -193,6 +193,20 @@ def test_every_strategy_runs_by_name():
     assert len(bfa.pool_target_grids(layout, 8)) == V
 
 
+def test_grids_are_rows_then_cols():
+    layout = bfa.ViewLayout(GRIDS)
+    assert layout.grids == GRIDS
+    # pool's grids fit in their view's grid, rows in rows and columns in columns (the 1x4 view
+    # pools to one row)
+    for budget in (4, 8):
+        for (h, w), (ph, pw) in zip(GRIDS, bfa.pool_target_grids(layout, budget)):
+            assert 1 <= ph <= h and 1 <= pw <= w
+    tokens = np.random.default_rng(5).standard_normal((N, D)).astype(np.float32)
+    r = bfa.make_strategy("pool", layout).run(tokens=tokens)
+    for (h, w), (ph, pw), n in zip(GRIDS, r.pooled_grids, r.kept_per_view):
+        assert ph <= h and pw <= w and ph * pw == n
+
+
 def test_annotation_functions():
     lab = bfa.patch_labels_from_boxes([(0, 0, 14, 14), bfa.Box(20, 30, 29, 31)], (3, 3), (14, 14))
     assert lab.dtype == np.float32
@@ -249,6 +263,13 @@ def test_pictures():
     cam = bfa.viz.Image(np.full((30, 45, 3), 100, np.uint8))
     ov = bfa.viz.render_kept_overlay(layout, [0, 5, 10], images=[cam, cam, cam])
     assert ov.width > 0
+    # every kept index shows: selections one token apart draw different overlays
+    kept = bfa.viz.render_kept_overlay(layout, [0, 5, 10]).pixels
+    for other in ([1, 5, 10], [0, 5, 11]):
+        assert not np.array_equal(kept, bfa.viz.render_kept_overlay(layout, other).pixels)
+    np.testing.assert_array_equal(kept, bfa.viz.render_kept_overlay(layout, np.array([0, 5, 10])).pixels)
+    fig = bfa.viz.kept_overlay_figure(layout, [0, 5, 10])
+    np.testing.assert_array_equal(fig.rasterise().pixels, kept)
     tl = bfa.viz.render_inter_timeline(np.random.default_rng(0).random((20, 3)))
     assert tl.height > 0
     assert tuple(bfa.viz.viridis(0.0)) == (68, 1, 84)
