@@ -3,8 +3,11 @@
 /// Umbrella header: includes the public headers, nothing else. The hot path needs only
 /// pruner.hpp (or selection.hpp for selection from scores alone).
 
+#include "bfa/adam.hpp"
 #include "bfa/annotate.hpp"
+#include "bfa/aux_loss.hpp"
 #include "bfa/error.hpp"
+#include "bfa/fit.hpp"
 #include "bfa/heads.hpp"
 #include "bfa/io/safetensors.hpp"
 #include "bfa/io/tokens.hpp"
@@ -12,6 +15,7 @@
 #include "bfa/layout.hpp"
 #include "bfa/limits.hpp"
 #include "bfa/mlp.hpp"
+#include "bfa/mlp_backward.hpp"
 #include "bfa/precision.hpp"
 #include "bfa/pruner.hpp"
 #include "bfa/quality.hpp"
