@@ -43,7 +43,10 @@ add_library(bfa
   src/strategies.cpp
   src/synthetic.cpp
   src/train.cpp
-  src/annotate.cpp
+  src/annotate/patch_labels.cpp
+  src/annotate/view_labels.cpp
+  src/annotate/text_files.cpp
+  src/annotate/episodes.cpp
   src/io/file.cpp
   src/io/safetensors.cpp
   src/io/tokens.cpp
@@ -52,6 +55,14 @@ add_library(bfa
   $<TARGET_OBJECTS:bfa_kernels>
 )
 add_library(bfa::bfa ALIAS bfa)
+# The annotation sources are one file per concept to read, and one translation unit to
+# compile (a unity group), so that splitting them did not add compile work. Their
+# file-local helpers have distinct names, which a unity build needs.
+set_target_properties(bfa PROPERTIES UNITY_BUILD ON UNITY_BUILD_MODE GROUP)
+set_source_files_properties(
+  src/annotate/patch_labels.cpp src/annotate/view_labels.cpp src/annotate/text_files.cpp
+  src/annotate/episodes.cpp
+  PROPERTIES UNITY_GROUP annotate)
 target_compile_features(bfa PUBLIC cxx_std_17)
 # Eigen's alignment is part of the ABI (include/bfa/detail/abi.hpp): fixed at 64 bytes for
 # the library and for everything that links it, whatever instruction set each is built for.

@@ -8,6 +8,13 @@ endif()
 set(BFA_FUZZ_FLAGS
   -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer -g)
 
+# The text parsers' sources, as the library lists them.
+set(annotate_sources
+  ${PROJECT_SOURCE_DIR}/src/annotate/patch_labels.cpp
+  ${PROJECT_SOURCE_DIR}/src/annotate/view_labels.cpp
+  ${PROJECT_SOURCE_DIR}/src/annotate/text_files.cpp
+  ${PROJECT_SOURCE_DIR}/src/annotate/episodes.cpp)
+
 # The harness compiles the reader's source itself rather than linking bfa::bfa, so the
 # code under test (and the nlohmann parser it inlines) carries coverage instrumentation
 # and sanitizers whatever flags the library is built with.
@@ -32,7 +39,7 @@ add_executable(fuzz_loaders
 target_compile_definitions(fuzz_loaders PRIVATE BFA_FUZZ_OWN_INSTANTIATIONS=1)
 add_executable(fuzz_text
   fuzz_text.cpp
-  ${PROJECT_SOURCE_DIR}/src/annotate.cpp
+  ${annotate_sources}
   ${PROJECT_SOURCE_DIR}/src/io/file.cpp)
 foreach(t fuzz_loaders fuzz_text)
   target_include_directories(${t} PRIVATE ${PROJECT_SOURCE_DIR}/include)
