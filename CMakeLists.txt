@@ -49,20 +49,27 @@ add_library(bfa
   src/annotate/episodes.cpp
   src/io/file.cpp
   src/io/safetensors.cpp
+  src/io/safetensors_header.cpp
+  src/io/safetensors_dtypes.cpp
+  src/io/safetensors_writer.cpp
   src/io/tokens.cpp
   src/io/weights.cpp
   src/instantiations.cpp
   $<TARGET_OBJECTS:bfa_kernels>
 )
 add_library(bfa::bfa ALIAS bfa)
-# The annotation sources are one file per concept to read, and one translation unit to
-# compile (a unity group), so that splitting them did not add compile work. Their
-# file-local helpers have distinct names, which a unity build needs.
+# The annotation and safetensors sources are one file per concept to read, and one
+# translation unit each to compile (unity groups), so that splitting them did not add
+# compile work. Their file-local helpers have distinct names, which a unity build needs.
 set_target_properties(bfa PROPERTIES UNITY_BUILD ON UNITY_BUILD_MODE GROUP)
 set_source_files_properties(
   src/annotate/patch_labels.cpp src/annotate/view_labels.cpp src/annotate/text_files.cpp
   src/annotate/episodes.cpp
   PROPERTIES UNITY_GROUP annotate)
+set_source_files_properties(
+  src/io/safetensors.cpp src/io/safetensors_header.cpp src/io/safetensors_dtypes.cpp
+  src/io/safetensors_writer.cpp
+  PROPERTIES UNITY_GROUP safetensors)
 target_compile_features(bfa PUBLIC cxx_std_17)
 # Eigen's alignment is part of the ABI (include/bfa/detail/abi.hpp): fixed at 64 bytes for
 # the library and for everything that links it, whatever instruction set each is built for.

@@ -4,6 +4,7 @@
 
 #include <string>
 #include <string_view>
+#include <utility>
 #include <vector>
 
 #include "bfa/error.hpp"
@@ -47,9 +48,10 @@ std::string shape_text(const std::vector<Int>& shape) {
   return out + "]";
 }
 
-/// Throws FormatError "<file>: <what>".
-[[noreturn]] inline void fail_in(const std::string& file, const std::string& what) {
-  bfa::detail::fail<FormatError>(file + ": " + what);
+/// Throws FormatError "<file>: <what>", the message the concatenation of `what`.
+template <class... What>
+[[noreturn]] void fail_in(const std::string& file, What&&... what) {
+  bfa::detail::fail<FormatError>(bfa::detail::concat(file, ": ", std::forward<What>(what)...));
 }
 
 }  // namespace bfa::io::messages

@@ -8,20 +8,25 @@ endif()
 set(BFA_FUZZ_FLAGS
   -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer -g)
 
-# The text parsers' sources, as the library lists them.
+# The reader's and the text parsers' sources, as the library lists them.
+set(safetensors_sources
+  ${PROJECT_SOURCE_DIR}/src/io/safetensors.cpp
+  ${PROJECT_SOURCE_DIR}/src/io/safetensors_header.cpp
+  ${PROJECT_SOURCE_DIR}/src/io/safetensors_dtypes.cpp
+  ${PROJECT_SOURCE_DIR}/src/io/safetensors_writer.cpp)
 set(annotate_sources
   ${PROJECT_SOURCE_DIR}/src/annotate/patch_labels.cpp
   ${PROJECT_SOURCE_DIR}/src/annotate/view_labels.cpp
   ${PROJECT_SOURCE_DIR}/src/annotate/text_files.cpp
   ${PROJECT_SOURCE_DIR}/src/annotate/episodes.cpp)
 
-# The harness compiles the reader's source itself rather than linking bfa::bfa, so the
+# The harness compiles the reader's sources itself rather than linking bfa::bfa, so the
 # code under test (and the nlohmann parser it inlines) carries coverage instrumentation
 # and sanitizers whatever flags the library is built with.
 add_executable(fuzz_safetensors
   fuzz_safetensors.cpp
   ${PROJECT_SOURCE_DIR}/src/io/file.cpp
-  ${PROJECT_SOURCE_DIR}/src/io/safetensors.cpp)
+  ${safetensors_sources})
 target_include_directories(fuzz_safetensors PRIVATE ${PROJECT_SOURCE_DIR}/include)
 target_link_libraries(fuzz_safetensors PRIVATE
   Eigen3::Eigen nlohmann_json::nlohmann_json bfa_project_options)
@@ -33,7 +38,7 @@ target_link_options(fuzz_safetensors PRIVATE ${BFA_FUZZ_FLAGS})
 add_executable(fuzz_loaders
   fuzz_loaders.cpp
   ${PROJECT_SOURCE_DIR}/src/io/file.cpp
-  ${PROJECT_SOURCE_DIR}/src/io/safetensors.cpp
+  ${safetensors_sources}
   ${PROJECT_SOURCE_DIR}/src/io/tokens.cpp
   ${PROJECT_SOURCE_DIR}/src/io/weights.cpp)
 target_compile_definitions(fuzz_loaders PRIVATE BFA_FUZZ_OWN_INSTANTIATIONS=1)
