@@ -40,7 +40,8 @@ add_executable(fuzz_loaders
   ${PROJECT_SOURCE_DIR}/src/io/file.cpp
   ${safetensors_sources}
   ${PROJECT_SOURCE_DIR}/src/io/tokens.cpp
-  ${PROJECT_SOURCE_DIR}/src/io/weights.cpp)
+  ${PROJECT_SOURCE_DIR}/src/io/weights.cpp
+  $<TARGET_OBJECTS:bfa_kernels>)  # the heads' kernels, for the float instantiations
 target_compile_definitions(fuzz_loaders PRIVATE BFA_FUZZ_OWN_INSTANTIATIONS=1)
 add_executable(fuzz_text
   fuzz_text.cpp
@@ -48,6 +49,7 @@ add_executable(fuzz_text
   ${PROJECT_SOURCE_DIR}/src/io/file.cpp)
 foreach(t fuzz_loaders fuzz_text)
   target_include_directories(${t} PRIVATE ${PROJECT_SOURCE_DIR}/include)
+  target_compile_definitions(${t} PRIVATE ${BFA_ABI_DEFINITIONS})
   target_link_libraries(${t} PRIVATE Eigen3::Eigen nlohmann_json::nlohmann_json
                                      Threads::Threads bfa_project_options)
   target_compile_options(${t} PRIVATE ${BFA_FUZZ_FLAGS})
