@@ -9,7 +9,15 @@ endif()
 set(BFA_LIBTORCH_PYTHON "/usr/bin/python3" CACHE FILEPATH
     "Python with torch (Debian python3-torch) for the LibTorch example's check")
 
-add_executable(bfa_libtorch_policy_step policy_step.cpp)
+add_executable(bfa_libtorch_policy_step
+  policy_step.cpp  # the commands (check, bench, sweep) and main
+  options.cpp      # the command line
+  policy.cpp       # the TorchScript policy and its step
+  bfa_step.cpp     # bfa on LibTorch's tensors: prune, or select from scores and gather
+  timing.cpp)      # times, medians, the composed step, the reports
+# One translation unit to compile (LibTorch's headers alone cost ~10 s of CPU per unit);
+# the files keep their file-local helpers under distinct names, which a unity build needs.
+set_target_properties(bfa_libtorch_policy_step PROPERTIES UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 0)
 # The prune-ratio curve is drawn with Cairo (found for bfa::viz).
 target_link_libraries(bfa_libtorch_policy_step PRIVATE bfa::bfa bfa_project_options
                       PkgConfig::BFA_CAIRO ${TORCH_LIBRARIES})
