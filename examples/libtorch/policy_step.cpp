@@ -88,6 +88,15 @@ void add_indices(bfa::io::SafetensorsWriter& w, const std::string& name,
   w.add_matrix(name, d.data(), {std::int64_t(d.size())}, bfa::io::Dtype::F64);
 }
 
+// Zeros what a step writes into p (the kept token rows, RDT's kept position embeddings,
+// pi0's position ids of the kept tokens), so that a step that leaves one unwritten cannot
+// pass on what the step before it wrote.
+void clear_outputs(Pruning& p) {
+  p.tokens.zero_();
+  if (p.pos_embed.defined()) p.pos_embed.zero_();
+  if (p.positions.defined()) p.positions.narrow(0, 0, p.k).zero_();
+}
+
 int run_check(const Args& a) {
   at::set_num_threads(a.threads.front());
   Policy policy(a.policy, a.dir, a.bf16);
@@ -106,6 +115,7 @@ int run_check(const Args& a) {
   if (a.policy == "rdt") add_tensor(w, "previous", previous);
   Times ts;
   policy.reset_history();  // every mode sees the same two frames
+  clear_outputs(p);        // the scores step must write every kept row itself
   torch::Tensor actions_scores = policy.step(Mode::scores, p, ts);
   Times tf;
   policy.reset_history();
