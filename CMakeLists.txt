@@ -63,6 +63,8 @@ target_include_directories(bfa PUBLIC
 target_link_libraries(bfa
   PUBLIC Eigen3::Eigen Threads::Threads
   PRIVATE nlohmann_json::nlohmann_json)
+# No fused multiply-add but where the code asks for one (see bfa_project_options below).
+target_compile_options(bfa PRIVATE $<$<CXX_COMPILER_ID:GNU,Clang>:-ffp-contract=off>)
 set_target_properties(bfa PROPERTIES
   VERSION ${PROJECT_VERSION}
   SOVERSION ${PROJECT_VERSION_MAJOR}
@@ -90,9 +92,13 @@ set_target_properties(bfa_viz PROPERTIES
 
 # Flags for bfa's own executables (tests, CLI, benchmarks): warnings, and optionally
 # native code generation. Never applied to the library users link.
+# -ffp-contract=off: GCC fuses a·b + c into one multiply-add in C++ wherever the target has
+# one (every AArch64 CPU; x86-64 only with -mfma), so the tests' oracles, written as
+# separately rounded sums, would be other sums there; bfa's own code is compiled unfused
+# on every architecture (the library too, above), and fuses only where it says so.
 add_library(bfa_project_options INTERFACE)
 target_compile_options(bfa_project_options INTERFACE
-  $<$<CXX_COMPILER_ID:GNU,Clang>:-Wall -Wextra -Wpedantic>)
+  $<$<CXX_COMPILER_ID:GNU,Clang>:-Wall -Wextra -Wpedantic -ffp-contract=off>)
 if(BFA_NATIVE)
   # Eigen's alignment follows the instruction set (64 bytes with AVX-512), so the library
   # and everything that links it must be compiled alike: the flags are PUBLIC on bfa.

@@ -13,8 +13,12 @@
 #include <cstdint>
 #include <cstdlib>
 #include <cstring>
+#include <fstream>
 #include <limits>
+#include <map>
 #include <random>
+#include <sstream>
+#include <string>
 #include <vector>
 
 #include "bfa/heads.hpp"
@@ -181,14 +185,14 @@ std::vector<double> double_saw_oracle(const ViewLayout& layout, const std::vecto
 // acc + b·k fused (std::fma) on the sets with FMA, rounded twice on the baseline set. A
 // grid's views go through the kernel in passes of up to 6 (SpatialWeighting); where
 // tiles across x min(views of the pass, the set's group: 3 views with 16 registers, 6
-// with AVX-512's 32) is below 6 accumulators, raster order with row sums, else the paired
-// order: row d = 0 is S[rt], rows d ≤ m = min(rt, H − 1 − rt) the pair S[rt − d] +
-// S[rt + d], the rest the one row that exists; each row summed over its columns into a
-// fresh sum, then added to the total, d ascending.
+// with the 32 of AVX-512 and NEON) is below 6 accumulators, raster order with row sums,
+// else the paired order: row d = 0 is S[rt], rows d ≤ m = min(rt, H − 1 − rt) the pair
+// S[rt − d] + S[rt + d], the rest the one row that exists; each row summed over its
+// columns into a fresh sum, then added to the total, d ascending.
 std::vector<float> float_saw_oracle(const ViewLayout& layout, const std::vector<float>& s,
                                     double eps, Isa isa, int lanes) {
   const bool fused = isa != Isa::baseline;
-  const Index group = isa == Isa::avx512 ? 6 : 3;
+  const Index group = isa == Isa::avx512 || isa == Isa::neon ? 6 : 3;
   const auto madd = [fused](float b, float k, float acc) {
     if (fused) return std::fma(b, k, acc);
     const float p = b * k;
@@ -719,6 +723,174 @@ TEST(Dispatch, TiedScoresKeepTheSameIndicesOnEverySet) {
     }
 }
 
+// ---- Answers recorded on x86-64, checked on every set of every architecture ----
+// tests/data/recorded_answers.txt holds what the baseline set gave on x86-64 for seeded
+// inputs: the kept indices of Selector<float> and Selector<double> at the deployed shapes
+// (pi0: 3 views of 16x16; RDT: 3 and 6 of 27x27), a mixed layout and tied scores, and
+// 64-bit hashes of the bits of the double R, of Selector<double>'s refined scores, of the
+// baseline set's float pass, of GELU and of the int8 quantisation and product. Every set
+// (and every int8 extension kernel) must give them again: the kernels of AArch64 the
+// indices and bits of x86-64's. The inputs come from std::mt19937_64's raw output, which
+// the standard fixes, through exact or correctly rounded operations only, so they are the
+// same everywhere. BFA_RECORD_ANSWERS=FILE writes the file instead (after a deliberate
+// change of the contract, from the baseline set on x86-64).
+
+std::uint64_t fnv1a(const void* data, std::size_t bytes, std::uint64_t h = 0xcbf29ce484222325ull) {
+  const unsigned char* p = static_cast<const unsigned char*>(data);
+  for (std::size_t i = 0; i < bytes; ++i) h = (h ^ p[i]) * 0x100000001b3ull;
+  return h;
+}
+template <class T>
+std::string hash_of(const std::vector<T>& v) {
+  std::ostringstream o;
+  o << std::hex << fnv1a(v.data(), v.size() * sizeof(T));
+  return o.str();
+}
+template <class T>
+std::string list_of(const std::vector<T>& v) {
+  std::ostringstream o;
+  for (std::size_t i = 0; i < v.size(); ++i) o << (i ? " " : "") << v[i];
+  return o.str();
+}
+// A float in [lo, lo + width) from 24 random bits (exact: the bits are a multiple of 2^-24).
+float recorded_float(std::mt19937_64& rng, float lo, float width) {
+  return lo + width * (float(rng() >> 40) * 0x1.0p-24f);
+}
+
+struct RecordedCase {
+  const char* name;
+  ViewLayout layout;
+  int distinct;  // 0: continuous scores; else that many distinct values (ties)
+};
+
+// Every recorded answer of the active set, by key (see the file's comment).
+std::map<std::string, std::string> answers_of_active_set() {
+  std::map<std::string, std::string> out;
+  std::mt19937_64 rng(3003);
+  const std::vector<RecordedCase> cases = {
+      {"pi0", ViewLayout::uniform(3, 16, 16), 0},
+      {"rdt3", ViewLayout::uniform(3, 27, 27), 0},
+      {"rdt6", ViewLayout::uniform(6, 27, 27), 0},
+      {"mixed", ViewLayout({{5, 7}, {9, 9}, {1, 13}, {5, 7}, {16, 17}}), 0},
+      {"pi0_ties", ViewLayout::uniform(3, 16, 16), 3}};
+  for (const RecordedCase& c : cases) {
+    const std::size_t n = std::size_t(c.layout.num_tokens());
+    std::vector<float> intra(n), inter(std::size_t(c.layout.num_views()));
+    for (float& x : intra)
+      x = c.distinct > 0 ? float(rng() % std::uint64_t(c.distinct)) * 0.25f
+                         : recorded_float(rng, 0.0f, 1.0f);
+    for (float& x : inter) x = 0.2f + float(rng() % 64) / 100.0f;
+    const std::vector<double> intra_d(intra.begin(), intra.end()),
+        inter_d(inter.begin(), inter.end());
+    const std::string key(c.name);
+    Selector<float> sf(c.layout, SelectionOptions{});
+    out["kept." + key + ".float"] = list_of(sf.select(intra.data(), inter.data()).kept);
+    Selector<double> sd(c.layout, SelectionOptions{});
+    const BasicSelection<double> d = sd.select(intra_d.data(), inter_d.data());
+    out["kept." + key + ".double"] = list_of(d.kept);
+    out["refined." + key + ".double"] = hash_of(d.refined);
+    const SpatialWeighting saw(c.layout, {true, 0.01, Normalization::none});
+    std::vector<double> r(n);
+    saw.apply(intra_d.data(), r.data());
+    out["saw." + key + ".double"] = hash_of(r);
+    std::vector<float> rf(n);
+    saw.weigh_float(intra.data(), rf.data());
+    out["saw." + key + ".float_baseline"] = hash_of(rf);  // compared on the baseline set only
+  }
+  std::vector<float> g(1031);
+  for (float& x : g) x = recorded_float(rng, -8.0f, 16.0f);
+  detail::kernels().gelu_float(g.data(), Index(g.size()));
+  out["gelu"] = hash_of(g);
+  return out;
+}
+
+// The int8 answers of one head-kernel table: the quantised activations and their scales,
+// and the product (on its own packing; the packing itself is the library's, one code).
+std::map<std::string, std::string> int8_answers(const detail::QuantKernels& k) {
+  std::mt19937_64 rng(3004);
+  const Index out = 83, in = 203, rows = 37;
+  std::vector<float> w(std::size_t(out * in)), x(std::size_t(rows * in)),
+      y(std::size_t(rows * out));
+  for (float& v : w) v = recorded_float(rng, -1.0f, 2.0f);
+  for (float& v : x) v = recorded_float(rng, -3.0f, 6.0f);
+  for (float& v : y) v = recorded_float(rng, -1.0f, 2.0f);
+  const Index po = (out + 15) / 16 * 16;
+  std::vector<std::int8_t, Eigen::aligned_allocator<std::int8_t>> packed(
+      std::size_t(detail::packed_int8_bytes(out, in)));
+  std::vector<std::int32_t> comp(static_cast<std::size_t>(po));
+  std::vector<float> scale(static_cast<std::size_t>(po));
+  const detail::PackedInt8 p =
+      detail::pack_int8(w.data(), out, in, packed.data(), comp.data(), scale.data(), k.int8_panel);
+  std::vector<std::uint8_t> a(static_cast<std::size_t>(rows * p.padded_in));
+  std::vector<float> as(static_cast<std::size_t>(rows));
+  k.quantize_rows(x.data(), in, rows, in, p.padded_in, a.data(), as.data());
+  k.gemm_int8(a.data(), rows, as.data(), p, y.data(), out);
+  return {
+      {"int8.quantized", hash_of(a)}, {"int8.scales", hash_of(as)}, {"int8.product", hash_of(y)}};
+}
+
+std::string recorded_answers_path() {
+  return std::string(BFA_TEST_DATA_DIR) + "/recorded_answers.txt";
+}
+
+TEST(Dispatch, EverySetGivesTheAnswersRecordedOnX86) {
+  BFA_PLAIN_RUN_ONLY();
+  if (const char* path = std::getenv("BFA_RECORD_ANSWERS")) {
+    ForcedSet forced(kBaseline);
+    std::map<std::string, std::string> all = answers_of_active_set();
+    for (const auto& [key, value] : int8_answers(detail::quant_kernels())) all[key] = value;
+    std::ofstream f(path);
+    f << "# The baseline set's answers on x86-64 for the seeded inputs of tests/dispatch_test.cpp\n"
+         "# (Dispatch.EverySetGivesTheAnswersRecordedOnX86): kept indices, and FNV-1a hashes of\n"
+         "# bits. Every kernel set of every architecture must give them.\n";
+    for (const auto& [key, value] : all) f << key << " " << value << "\n";
+    ASSERT_TRUE(f.good()) << path;
+    GTEST_SKIP() << "recorded to " << path;
+  }
+  std::map<std::string, std::string> want;
+  {
+    std::ifstream f(recorded_answers_path());
+    ASSERT_TRUE(f.good()) << recorded_answers_path();
+    for (std::string line; std::getline(f, line);) {
+      if (line.empty() || line[0] == '#') continue;
+      const std::size_t sp = line.find(' ');
+      want[line.substr(0, sp)] = sp == std::string::npos ? "" : line.substr(sp + 1);
+    }
+  }
+  ASSERT_EQ(want.count("kept.rdt6.float"), 1u);
+  for (const KernelSet& isa : supported()) {
+    SCOPED_TRACE(isa.name);
+    ForcedSet forced(isa);
+    std::size_t compared = 0;
+    for (const auto& [key, value] : answers_of_active_set()) {
+      const bool baseline_only = key.find("float_baseline") != std::string::npos;
+      if (baseline_only && isa.isa != Isa::baseline) continue;
+      ASSERT_EQ(want.count(key), 1u) << key;
+      EXPECT_EQ(value, want[key]) << key;
+      ++compared;
+    }
+    std::size_t recorded = 0;  // every recorded answer is compared
+    for (const auto& [key, value] : want)
+      recorded += key.rfind("int8.", 0) != 0 &&
+                  (isa.isa == Isa::baseline || key.find("float_baseline") == std::string::npos);
+    EXPECT_EQ(compared, recorded);
+    // The set's own int8 kernels, and the extension kernels laid over them where this CPU
+    // has them (AVX-512 VNNI, AArch64 sdot).
+    std::vector<detail::QuantKernels> tables = {detail::quant_kernels()};
+    if (isa.kernels == nullptr) {
+      tables.push_back(detail::plain_quant_kernels(isa.isa));
+      for (const detail::QuantKernels* ext :
+           {detail::vnni_int8_kernels(), detail::dotprod_int8_kernels()})
+        if (ext != nullptr && ext->isa == isa.isa)
+          tables.push_back(detail::extend_quant_kernels(tables.back(), *ext));
+    }
+    for (const detail::QuantKernels& k : tables) {
+      SCOPED_TRACE(k.int8_kernel != nullptr ? k.int8_kernel : "?");
+      for (const auto& [key, value] : int8_answers(k)) EXPECT_EQ(value, want[key]) << key;
+    }
+  }
+}
+
 TEST(Dispatch, TheForcedSetIsTheActiveOneAndUnknownSetsAreRefused) {
   const detail::Kernels* const before = &detail::kernels();
   const detail::QuantKernels* const before_quant = &detail::quant_kernels();
@@ -743,7 +915,17 @@ TEST(Dispatch, TheForcedSetIsTheActiveOneAndUnknownSetsAreRefused) {
   if (!isa_supported(Isa::avx512)) {
     EXPECT_THROW(set_isa(Isa::avx512), InvalidArgument);
   }
+  // The sets of the other architecture are refused, and every AArch64 CPU has NEON.
+#if defined(__aarch64__)
+  EXPECT_EQ(detected_isa(), Isa::neon);
+  EXPECT_FALSE(isa_supported(Isa::avx2));
+  EXPECT_THROW(set_isa(Isa::avx2), InvalidArgument);
+#else
+  EXPECT_FALSE(isa_supported(Isa::neon));
+  EXPECT_THROW(set_isa(Isa::neon), InvalidArgument);
+#endif
   EXPECT_STREQ(to_string(Isa::avx2), "avx2");
+  EXPECT_STREQ(to_string(Isa::neon), "neon");
   const char* env = std::getenv("BFA_ISA");
   if (const char* emulated = testing::emulated_set_requested()) {  // the whole run emulated
     const std::vector<KernelSet> sets = testing::emulated_kernel_sets();

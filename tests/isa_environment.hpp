@@ -2,12 +2,13 @@
 // The kernel sets a test program can run, and the environment that picks one for a whole
 // run.
 //
-// ctest runs some executables once per forced kernel set (BFA_ISA=baseline, avx2; see
-// tests/CMakeLists.txt) on every machine: a set this machine lacks skips the whole run
-// instead of failing at the first configuration. Programs built with the emulated
-// AVX-512 set (BFA_TEST_AVX512EMU: tests/emulated/, cmake/BfaEmulatedKernels.cmake) run it
-// for the whole program with BFA_TEST_KERNELS=avx512emu (ctest's avx512emu.* copies): the
-// AVX-512 code, its _mm512 operations built from AVX2 by SIMDe, on a CPU without AVX-512.
+// ctest runs some executables once per forced kernel set (BFA_ISA=baseline, avx2 on x86-64,
+// baseline on AArch64; see tests/CMakeLists.txt) on every machine: a set this machine
+// lacks skips the whole run instead of failing at the first configuration. Programs built
+// with the emulated AVX-512 set (BFA_TEST_AVX512EMU: tests/emulated/,
+// cmake/BfaEmulatedKernels.cmake) run it for the whole program with
+// BFA_TEST_KERNELS=avx512emu (ctest's avx512emu.* copies): the AVX-512 code, its _mm512
+// operations built from AVX2 by SIMDe, on a CPU without AVX-512.
 #include <gtest/gtest.h>
 
 #include <cstdlib>
@@ -33,7 +34,7 @@ namespace bfa::testing {
 /// One kernel set: the library's own (kernels == nullptr: chosen with set_isa) or one
 /// compiled into the test program (emulated), chosen with detail::use_kernel_tables.
 struct KernelSet {
-  const char* name;  ///< "baseline", "avx2", "avx512", "avx512emu"
+  const char* name;  ///< "baseline", "avx2", "avx512", "neon", "avx512emu"
   Isa isa;           ///< what the set's table says (the emulated AVX-512 set: avx512)
   const detail::Kernels* kernels = nullptr;
   const detail::QuantKernels* quant = nullptr;
@@ -62,10 +63,13 @@ inline std::vector<KernelSet> emulated_kernel_sets() {
   return out;
 }
 
+/// The library's kernel sets, of every architecture.
+inline constexpr Isa kAllIsas[] = {Isa::baseline, Isa::avx2, Isa::avx512, Isa::neon};
+
 /// Every set this machine runs natively, then the emulated ones.
 inline std::vector<KernelSet> kernel_sets() {
   std::vector<KernelSet> out;
-  for (Isa isa : {Isa::baseline, Isa::avx2, Isa::avx512})
+  for (Isa isa : kAllIsas)
     if (isa_supported(isa)) out.push_back({to_string(isa), isa});
   for (const KernelSet& s : emulated_kernel_sets()) out.push_back(s);
   return out;
@@ -115,10 +119,10 @@ class IsaEnvironment : public ::testing::Environment {
     }
     const char* env = std::getenv("BFA_ISA");
     if (env == nullptr) return;
-    for (Isa isa : {Isa::baseline, Isa::avx2, Isa::avx512})
+    for (Isa isa : kAllIsas)
       if (std::strcmp(env, to_string(isa)) == 0 && !isa_supported(isa))
-        GTEST_SKIP() << "BFA_ISA=" << env << ": this CPU runs at most "
-                     << to_string(detected_isa());
+        GTEST_SKIP() << "BFA_ISA=" << env << ": this CPU does not run it (its best set is "
+                     << to_string(detected_isa()) << ")";
   }
 };
 

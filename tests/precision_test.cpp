@@ -5,6 +5,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <cstdlib>
 #include <cstring>
 #include <limits>
 #include <random>
@@ -288,7 +289,8 @@ TEST(Precision, Int8GemmAgreesWithTheOracleBitForBit) {
   }
 }
 
-// --- The AVX-512 VNNI and BF16 kernels (src/kernels/qgemm_avx512x.inc) ---
+// --- The extension kernels: AVX-512 VNNI and BF16 (src/kernels/qgemm_avx512x.inc), AArch64
+// sdot (src/kernels/qgemm_kernels_neondot.cpp) ---
 // round_bf16 of one value (the rounding the tests above check against the definition;
 // it also overflows to infinity above the largest bf16's half step).
 float round_bf16_of(float x) {
@@ -298,12 +300,13 @@ float round_bf16_of(float x) {
 }
 
 // The builds of these kernels this binary can run: the CPU's own, where it has the
-// instructions (laid over the active set's table), and the emulated build
-// (tests/emulated/qgemm_kernels_avx512xemu.cpp, SIMDe over AVX2: the avx512xemu set of
-// isa_environment.hpp), where SIMDe was found and the CPU has AVX2.
+// instructions (laid over the active set's table; sdot over the NEON set's), and the
+// emulated build (tests/emulated/qgemm_kernels_avx512xemu.cpp, SIMDe over AVX2: the
+// avx512xemu set of isa_environment.hpp), where SIMDe was found and the CPU has AVX2.
 struct ExtensionTable {
   const char* name;
   detail::QuantKernels table;
+  const char* instruction;  ///< what its kernel's name says it runs
 };
 
 const testing::KernelSet* emulated_extended_set() {
@@ -315,10 +318,16 @@ const testing::KernelSet* emulated_extended_set() {
 
 std::vector<ExtensionTable> extension_tables(bool int8) {
   std::vector<ExtensionTable> out;
+  const char* x86 = int8 ? "vpdpbusd" : "vdpbf16ps";
   if (const detail::QuantKernels* native =
           int8 ? detail::vnni_int8_kernels() : detail::bf16_kernels())
-    out.push_back({"native", detail::extend_quant_kernels(detail::quant_kernels(), *native)});
-  if (const testing::KernelSet* e = emulated_extended_set()) out.push_back({"emulated", *e->quant});
+    out.push_back({"native", detail::extend_quant_kernels(detail::quant_kernels(), *native), x86});
+  if (const detail::QuantKernels* dot = int8 ? detail::dotprod_int8_kernels() : nullptr)
+    out.push_back({"sdot",
+                   detail::extend_quant_kernels(detail::plain_quant_kernels(Isa::neon), *dot),
+                   "sdot"});
+  if (const testing::KernelSet* e = emulated_extended_set())
+    out.push_back({"emulated", *e->quant, x86});
   return out;
 }
 
@@ -330,18 +339,36 @@ TEST(Precision, TheExtensionKernelsAreTested) {
     EXPECT_FALSE(extension_tables(false).empty());
   }
 #endif
-  // Where the CPU has the instructions, the AVX-512 set runs them (the library's own
-  // tables; a run on an emulated set has that set's).
+  // Where the CPU has the instructions, the AVX-512 set runs them, and the NEON set sdot
+  // (the library's own tables; a run on an emulated set has that set's).
   if (detail::used_quant_kernels() == nullptr) {
-    const bool avx512 = active_isa() == Isa::avx512;
+    const bool avx512 = active_isa() == Isa::avx512, neon = active_isa() == Isa::neon;
     EXPECT_EQ(detail::quant_kernels().int8_panel,
-              avx512 && detail::vnni_int8_kernels() != nullptr ? 16 : 8);
+              (avx512 && detail::vnni_int8_kernels() != nullptr) ||
+                      (neon && detail::dotprod_int8_kernels() != nullptr)
+                  ? 16
+                  : 8);
     EXPECT_EQ(detail::quant_kernels().gemm_bf16 != nullptr,
               avx512 && detail::bf16_kernels() != nullptr);
   }
+  // Under an emulator the tests know which CPU it emulates (tests/CMakeLists.txt): the
+  // library must have read the same from the operating system.
+  if (const char* want = std::getenv("BFA_TEST_EXPECT_DOTPROD")) {
+    EXPECT_EQ(detected_isa(), Isa::neon);
+    EXPECT_EQ(detail::dotprod_int8_kernels() != nullptr, std::strcmp(want, "1") == 0) << want;
+    if (std::strcmp(want, "1") == 0) {
+      EXPECT_FALSE(extension_tables(true).empty());
+    }
+  }
+#if defined(__aarch64__)
+  EXPECT_EQ(detail::vnni_int8_kernels(), nullptr);
+  EXPECT_EQ(detail::bf16_kernels(), nullptr);
+#else
+  EXPECT_EQ(detail::dotprod_int8_kernels(), nullptr);
+#endif
   for (const ExtensionTable& e : extension_tables(true)) {
     EXPECT_EQ(e.table.int8_panel, 16) << e.name;
-    EXPECT_NE(std::string(e.table.int8_kernel).find("vpdpbusd"), std::string::npos) << e.name;
+    EXPECT_NE(std::string(e.table.int8_kernel).find(e.instruction), std::string::npos) << e.name;
   }
   for (const ExtensionTable& e : extension_tables(false)) {
     ASSERT_NE(e.table.gemm_bf16, nullptr) << e.name;
@@ -369,15 +396,15 @@ std::vector<float> int8_product(const detail::QuantKernels& k, const std::vector
   return y;
 }
 
-// The VNNI kernel's sums are exact int32 like every set's: its y must be the bits of every
-// plain set this CPU runs (the baseline's plain integer code and the AVX2 `vpmaddubsw`
-// kernel), on random shapes with every tail (rows past the 6-row and 96-row blocks,
-// channels past the 64-channel block, depths past the 256-input block) and at the extreme
-// lanes (every sum at ±depth·63·64).
-TEST(Precision, VnniInt8KernelGivesTheBitsOfEveryOtherSet) {
+// The VNNI and sdot kernels' sums are exact int32 like every set's: their y must be the
+// bits of every plain set this CPU runs (the baseline's plain integer code, the AVX2
+// `vpmaddubsw` kernel, NEON's widening multiplies), on random shapes with every tail (rows
+// past the 4-, 6- and 96-row blocks, channels past the 16- and 64-channel blocks, depths
+// past the 256-input block) and at the extreme lanes (every sum at ±depth·63·64).
+TEST(Precision, Int8ExtensionKernelsGiveTheBitsOfEveryPlainSet) {
   std::mt19937_64 rng(17);
   std::vector<Isa> plain;
-  for (Isa isa : {Isa::baseline, Isa::avx2, Isa::avx512})
+  for (Isa isa : testing::kAllIsas)
     if (isa_supported(isa)) plain.push_back(isa);
   const auto tables = extension_tables(true);
   for (int trial = 0; trial < 24; ++trial) {
@@ -698,7 +725,11 @@ TEST(Precision, KeptTokensStayWithinTheBoundAtPi0) {
 // faster than fp32, else the fp32 heads run, with fp32's bits; forced, it always runs.
 // ctest runs this once per kernel set, so both sides of the int8 rule are exercised.
 TEST(Precision, FallsBackToFp32WhereTheSetRunsItSlower) {
-  const bool int8_fast = active_isa() != Isa::baseline;
+  // int8 runs on the AVX2 and AVX-512 sets, and on the NEON set with the sdot kernel.
+  const detail::QuantKernels* dot = detail::dotprod_int8_kernels();
+  const bool int8_fast = active_isa() == Isa::avx2 || active_isa() == Isa::avx512 ||
+                         (active_isa() == Isa::neon && dot != nullptr &&
+                          detail::quant_kernels().gemm_int8 == dot->gemm_int8);
   EXPECT_EQ(running_head_precision(HeadPrecision::fp32), HeadPrecision::fp32);
   // bf16 runs where the table has the vdpbf16ps kernel (AVX-512 BF16 CPUs).
   EXPECT_EQ(

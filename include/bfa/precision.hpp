@@ -18,14 +18,17 @@
 /// says what a Pruner runs. Today:
 /// - int8 runs on the AVX2 and AVX-512 sets (`vpmaddubsw` kernels, 1.8-2.0x fp32 here;
 ///   on CPUs with AVX-512 VNNI the AVX-512 set runs a `vpdpbusd` kernel instead, with the
-///   same bits) and falls back on the baseline set (plain integer code, 0.07x fp32);
+///   same bits) and falls back on the baseline set (plain integer code, 0.07x fp32); on
+///   AArch64 it runs on the NEON set where the CPU has the dot-product extension (an
+///   `sdot` kernel) and falls back on NEON without it (widening multiplies) and on the
+///   baseline set (not timed on ARM hardware: docs/performance.md);
 /// - bf16 runs on the AVX-512 set of CPUs with AVX-512 BF16 (a `vdpbf16ps` kernel: bf16
 ///   operands, fp32 accumulation) and falls back everywhere else: there the emulation
 ///   (operands rounded to bf16, then the fp32 GEMM) is slower than fp32 (0.93x). Forced
 ///   on a set without the kernel, it runs the emulation.
 /// So the answers of bf16 and int8 depend on the CPU: bf16's are fp32's wherever it falls
-/// back, int8's are fp32's on the baseline set. int8's are the same on every set where it
-/// runs (exact int32 sums). bf16's differ between the `vdpbf16ps` kernel and the
+/// back, int8's are fp32's where it falls back. int8's are the same on every set where it
+/// runs, forced or not (exact int32 sums). bf16's differ between the `vdpbf16ps` kernel and the
 /// emulation, both from the same bf16-rounded operands: the kernel adds the products in
 /// another order (depth pairs, each output's sum in one fp32 lane), and `vdpbf16ps` reads
 /// bf16 denormals (|x| < 2⁻¹²⁶) as zero and flushes denormal results. Each stays within

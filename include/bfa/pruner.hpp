@@ -247,7 +247,8 @@ struct PrunerOptions {
   /// bf16 / int8, which need Pruner<float>. Reduced precision may change a few kept tokens
   /// (docs/performance.md, "Reduced-precision heads"). It is asked for speed: on a CPU
   /// that runs it slower than fp32 (bf16 without AVX-512 BF16, int8 on the baseline
-  /// kernel set) the heads run in fp32 instead, so its answers depend on the CPU;
+  /// kernel set and on AArch64 without the dot product) the heads run in fp32 instead, so
+  /// its answers depend on the CPU;
   /// Pruner::head_precision() says what runs.
   HeadPrecision head_precision = HeadPrecision::fp32;
   /// Run head_precision's arithmetic even where it is slower than fp32 (bf16 emulated by

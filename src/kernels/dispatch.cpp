@@ -10,6 +10,10 @@
 
 #include "bfa/error.hpp"
 
+#if BFA_AARCH64_KERNELS && defined(__linux__)
+#include <sys/auxv.h>  // getauxval(AT_HWCAP)
+#endif
+
 namespace bfa {
 namespace kernels {
 namespace baseline {
@@ -20,6 +24,11 @@ namespace avx2 {
 extern const detail::Kernels table;
 }
 namespace avx512 {
+extern const detail::Kernels table;
+}
+#endif
+#if BFA_AARCH64_KERNELS
+namespace neon {
 extern const detail::Kernels table;
 }
 #endif
@@ -35,6 +44,10 @@ const detail::Kernels* table_of(Isa isa) noexcept {
     case Isa::avx2:
       return &kernels::avx2::table;
 #endif
+#if BFA_AARCH64_KERNELS
+    case Isa::neon:
+      return &kernels::neon::table;
+#endif
     default:
       return &kernels::baseline::table;
   }
@@ -44,8 +57,23 @@ Isa parse_isa(const char* name) {
   if (std::strcmp(name, "baseline") == 0) return Isa::baseline;
   if (std::strcmp(name, "avx2") == 0) return Isa::avx2;
   if (std::strcmp(name, "avx512") == 0) return Isa::avx512;
+  if (std::strcmp(name, "neon") == 0) return Isa::neon;
   detail::fail<InvalidArgument>(
-      detail::concat("BFA_ISA='", name, "' is unknown (baseline, avx2, avx512 are)"));
+      detail::concat("BFA_ISA='", name, "' is unknown (baseline, avx2, avx512, neon are)"));
+}
+
+// The sets this CPU runs, in words (for the refusals).
+const char* supported_sets() noexcept {
+  switch (detected_isa()) {
+    case Isa::avx512:
+      return "baseline, avx2, avx512";
+    case Isa::avx2:
+      return "baseline, avx2";
+    case Isa::neon:
+      return "baseline, neon";
+    default:
+      return "baseline";
+  }
 }
 
 std::atomic<const detail::Kernels*> g_forced{nullptr};
@@ -56,8 +84,7 @@ const detail::Kernels* from_environment() {
   Isa isa = detected_isa();
   if (env != nullptr && *env != '\0') {
     isa = parse_isa(env);
-    BFA_CHECK(isa_supported(isa), "BFA_ISA=", env, " but this CPU runs at most ",
-              to_string(detected_isa()));
+    BFA_CHECK(isa_supported(isa), "BFA_ISA=", env, " but this CPU runs only ", supported_sets());
   }
   return table_of(isa);
 }
@@ -72,6 +99,8 @@ const char* to_string(Isa isa) noexcept {
       return "avx2";
     case Isa::avx512:
       return "avx512";
+    case Isa::neon:
+      return "neon";
   }
   return "?";
 }
@@ -83,17 +112,35 @@ Isa detected_isa() noexcept {
       __builtin_cpu_supports("avx512bw") && __builtin_cpu_supports("avx512vl"))
     return Isa::avx512;
   if (__builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma")) return Isa::avx2;
+#elif BFA_AARCH64_KERNELS
+  // Advanced SIMD is part of every AArch64 CPU; Linux reports it (HWCAP_ASIMD) all the
+  // same, and a kernel that hid it would have its reason.
+#if defined(__linux__) && defined(HWCAP_ASIMD)
+  if ((getauxval(AT_HWCAP) & HWCAP_ASIMD) == 0) return Isa::baseline;
+#endif
+  return Isa::neon;
 #endif
   return Isa::baseline;
 }
 
 bool isa_supported(Isa isa) noexcept {
-  return int(isa) <= int(detected_isa());
+  switch (isa) {
+    case Isa::baseline:
+      return true;
+    case Isa::avx2:
+    case Isa::avx512: {
+      const Isa d = detected_isa();
+      return (d == Isa::avx2 || d == Isa::avx512) && int(isa) <= int(d);
+    }
+    case Isa::neon:
+      return detected_isa() == Isa::neon;
+  }
+  return false;
 }
 
 void set_isa(Isa isa) {
-  BFA_CHECK(isa_supported(isa), "set_isa(", to_string(isa), ") but this CPU runs at most ",
-            to_string(detected_isa()));
+  BFA_CHECK(isa_supported(isa), "set_isa(", to_string(isa), ") but this CPU runs only ",
+            supported_sets());
   g_forced_quant.store(nullptr, std::memory_order_release);
   g_forced.store(table_of(isa), std::memory_order_release);
 }

@@ -1,7 +1,9 @@
 #pragma once
 // Which instruction-set branches a kernel file compiles, and the intrinsics header they
-// use. Each kernel file includes this first and tests these macros, never the compiler's
-// __AVX512*__ macros, so that the same source compiles two ways:
+// use (none for the baseline set, which is plain C++ with GCC vector extensions and
+// builds for any architecture). Each kernel file includes this first and tests these
+// macros, never the compiler's __AVX512*__ macros, so that the same source compiles two
+// ways:
 //
 // - natively: a macro is 1 when the file's flags enable that set (kernels_avx512.cpp:
 //   -mavx512f -mavx512dq -mavx512bw -mavx512vl);
@@ -33,9 +35,28 @@
 #define BFA_KERNEL_EMULATED 0
 #if defined(__AVX2__) || defined(__AVX512F__) || defined(__FMA__)
 #include <immintrin.h>
-#else
-#include <emmintrin.h>
 #endif
+#endif
+
+// AArch64 Advanced SIMD (NEON): the NEON set's files (kernels_neon.cpp,
+// qgemm_kernels_neon*.cpp) define BFA_KERNEL_NEON 1 before including this header. NEON is
+// part of every AArch64 CPU, so the compiler's __ARM_NEON is defined in the baseline
+// file too; the baseline set stays free of intrinsics by never testing it.
+#if !defined(BFA_KERNEL_NEON)
+#define BFA_KERNEL_NEON 0
+#endif
+#if BFA_KERNEL_NEON
+#if !defined(__aarch64__) || !defined(__ARM_NEON)
+#error "BFA_KERNEL_NEON: an AArch64 target with Advanced SIMD"
+#endif
+#include <arm_neon.h>
+#endif
+// The dot-product extension (sdot/udot, Armv8.2-A FEAT_DotProd) on top of it: only the
+// file compiled with -march=armv8.2-a+dotprod (qgemm_kernels_neondot.cpp).
+#if BFA_KERNEL_NEON && defined(__ARM_FEATURE_DOTPROD)
+#define BFA_KERNEL_NEON_DOTPROD 1
+#else
+#define BFA_KERNEL_NEON_DOTPROD 0
 #endif
 
 // AVX-512 F/DQ/BW/VL: the kernels' AVX-512 set.

@@ -3,6 +3,13 @@
 // vector), BFA_KERNEL_REGS (vector registers) and BFA_KERNEL_ENUM, include this file and
 // are compiled with that set's flags and -ffp-contract=off.
 //
+// The baseline set (kernels_baseline.cpp) is the portable code: GCC vector extensions of
+// 16 bytes and builtins, no intrinsics, so it compiles for any architecture (the compiler
+// maps the vectors to SSE2 on x86-64, to Advanced SIMD on AArch64, to scalar code where
+// there is no vector unit). The other sets add intrinsics in the branches below:
+// AVX2/AVX-512 (BFA_KERNEL_AVX512, __AVX2__) and NEON (BFA_KERNEL_NEON, kernels_neon.cpp:
+// the fused float pass, and the passes that pack indices).
+//
 // Isolation (the one-definition trap): an inline function or template instantiated here
 // and also elsewhere would share its mangled name, and the linker keeps one copy, so
 // baseline code could end up running AVX-512 instructions. This file therefore uses no
@@ -53,8 +60,9 @@ inline VF splat(float x) { return (VF)_mm512_set1_ps(x); }
 inline VD splat(double x) { return (VD)_mm256_set1_pd(x); }
 inline VF splat(float x) { return (VF)_mm256_set1_ps(x); }
 #else
-inline VD splat(double x) { return (VD)_mm_set1_pd(x); }
-inline VF splat(float x) { return (VF)_mm_set1_ps(x); }
+static_assert(BFA_KERNEL_BYTES == 16, "the portable sets have 16-byte vectors");
+inline VD splat(double x) { return VD{x, x}; }
+inline VF splat(float x) { return VF{x, x, x, x}; }
 #endif
 
 // acc + b·k: unfused in double on every set (the contract's sum); fused in float where
@@ -67,6 +75,8 @@ inline VF madd(VF b, VF k, VF acc) {
   return (VF)_mm512_fmadd_ps((__m512)b, (__m512)k, (__m512)acc);
 #elif defined(__FMA__)
   return (VF)_mm256_fmadd_ps((__m256)b, (__m256)k, (__m256)acc);
+#elif BFA_KERNEL_NEON
+  return (VF)vfmaq_f32((float32x4_t)acc, (float32x4_t)b, (float32x4_t)k);
 #else
   return acc + b * k;
 #endif
@@ -75,11 +85,14 @@ inline VF madd(VF b, VF k, VF acc) {
 // Keeps the loaded packet in a register for all views: left alone, GCC folds the load
 // into every multiply-add that uses it, more loads than the ports sustain (3 views of
 // 27x27 in double: 48 us against 37 us). Emits nothing. A scheduling hint only: emulated
-// (kernel_isa.hpp) a 64-byte packet fits no register, and the hint is left out.
+// (kernel_isa.hpp) a 64-byte packet fits no register, and the hint is left out; so it is
+// on architectures other than x86-64 and AArch64 (whose vector registers are "v" and "w").
 template <class V>
 inline void keep_in_register([[maybe_unused]] V& k) {
-#if !BFA_KERNEL_EMULATED
+#if !BFA_KERNEL_EMULATED && (defined(__x86_64__) || defined(__i386__))
   __asm__("" : "+v"(k));
+#elif defined(__aarch64__)
+  __asm__("" : "+w"(k));
 #endif
 }
 
@@ -453,12 +466,25 @@ inline __m256d pack_d(__m256d v, int mask) {
   const __m256i perm = _mm256_load_si256(reinterpret_cast<const __m256i*>(kPack.lanes[mask]));
   return _mm256_castsi256_pd(_mm256_permutevar8x32_epi32(_mm256_castpd_si256(v), perm));
 }
+#elif BFA_KERNEL_NEON
+// Two 64-bit lanes packed by their mask (all-ones lanes are taken): lane 1 moves down
+// where lane 0 is not taken, and both lanes are stored; returns how many are taken.
+inline KIndex pack_store(KIndex* p, int64x2_t v, uint64x2_t m) {
+  const uint64x2_t first = vdupq_laneq_u64(m, 0);
+  vst1q_s64(reinterpret_cast<std::int64_t*>(p), vbslq_s64(first, v, vextq_s64(v, v, 1)));
+  return KIndex(vaddvq_u64(vshrq_n_u64(m, 63)));
+}
+inline KIndex pack_store_d(double* p, float64x2_t v, uint64x2_t m) {
+  const uint64x2_t first = vdupq_laneq_u64(m, 0);
+  vst1q_f64(p, vbslq_f64(first, v, vextq_f64(v, v, 1)));
+  return KIndex(vaddvq_u64(vshrq_n_u64(m, 63)));
+}
 #endif
 
 // Quickselect rounds with a three-way partition: the keys greater than the pivot and
-// those less than it compressed 8 at a time (AVX-512) or packed 4 at a time (AVX2) into
-// the two other buffers, the equal ones only counted. About 0.3 ns per key and round, against ~3 ns for
-// std::nth_element, which the caller runs on what is left.
+// those less than it compressed 8 at a time (AVX-512) or packed 4 (AVX2) or 2 (NEON) at a
+// time into the two other buffers, the equal ones only counted. About 0.3 ns per key and
+// round, against ~3 ns for std::nth_element, which the caller runs on what is left.
 bool kth_rounds([[maybe_unused]] double** pa, [[maybe_unused]] double** pb,
                 [[maybe_unused]] double** pc, [[maybe_unused]] KIndex* pn,
                 [[maybe_unused]] KIndex* pk, [[maybe_unused]] KIndex rounds,
@@ -532,6 +558,49 @@ bool kth_rounds([[maybe_unused]] double** pa, [[maybe_unused]] double** pb,
       _mm256_storeu_pd(c + nl, pack_d(v, lt));
       ng += KIndex(__builtin_popcount(unsigned(gt)));
       nl += KIndex(__builtin_popcount(unsigned(lt)));
+    }
+    for (; i < n; ++i) {
+      const double v = a[i];
+      b[ng] = v;
+      ng += KIndex(v > pivot);
+      c[nl] = v;
+      nl += KIndex(v < pivot);
+    }
+    double* t;
+    if (k <= ng) {
+      t = a, a = b, b = t;
+      n = ng;
+    } else if (k <= n - nl) {
+      *result = pivot;
+      found = true;
+      break;
+    } else {
+      k -= n - nl;
+      t = a, a = c, c = t;
+      n = nl;
+    }
+  }
+  *pa = a, *pb = b, *pc = c, *pn = n, *pk = k;
+  return found;
+#elif BFA_KERNEL_NEON
+  // The same rounds, two keys a vector and two vectors a step, packed by pack_store_d.
+  double *a = *pa, *b = *pb, *c = *pc;
+  KIndex n = *pn, k = *pk;
+  bool found = false;
+  while (n > 64 && rounds-- > 0) {
+    double x = a[n / 4], y = a[n / 2], z = a[n - 1 - n / 4], tmp;
+    if (x > y) tmp = x, x = y, y = tmp;
+    if (y > z) tmp = y, y = z, z = tmp;
+    if (x > y) tmp = x, x = y, y = tmp;
+    const double pivot = y;
+    const float64x2_t p = vdupq_n_f64(pivot);
+    KIndex ng = 0, nl = 0, i = 0;
+    for (; i + 4 <= n; i += 4) {
+      const float64x2_t v0 = vld1q_f64(a + i), v1 = vld1q_f64(a + i + 2);
+      ng += pack_store_d(b + ng, v0, vcgtq_f64(v0, p));
+      nl += pack_store_d(c + nl, v0, vcltq_f64(v0, p));
+      ng += pack_store_d(b + ng, v1, vcgtq_f64(v1, p));
+      nl += pack_store_d(c + nl, v1, vcltq_f64(v1, p));
     }
     for (; i < n; ++i) {
       const double v = a[i];
@@ -646,8 +715,8 @@ void gelu_float(float* x, KIndex n) {
 // Compares, copies, conversions and one rounded operation per entry, in the order the
 // scalar code takes them: every set gives the same values and the same indices. The
 // passes that write the indices of the entries a test picks pack them with a lane
-// permutation on AVX2 and AVX-512 (the AVX2 form on both: four 64-bit lanes a step), and
-// branch-free scalar code on the baseline set.
+// permutation on AVX2 and AVX-512 (the AVX2 form on both: four 64-bit lanes a step), two
+// lanes a step on NEON (pack_store), and branch-free scalar code on the baseline set.
 
 // key[i] = r[i], NaN ranking as −inf.
 void rank_keys(const double* r, KIndex n, double* key) {
@@ -717,6 +786,20 @@ KIndex split_band(double* key, KIndex n, double top, double bottom, KIndex* band
     nb += pack_store(band + nb, ix, _mm256_movemask_pd(in));
     ix = _mm256_add_epi64(ix, four);
   }
+#elif BFA_KERNEL_NEON
+  const float64x2_t tv = vdupq_n_f64(top), bv = vdupq_n_f64(bottom);
+  const float64x2_t pinf = vdupq_n_f64(inf), ninf = vdupq_n_f64(-inf);
+  int64x2_t ix = {0, 1};
+  const int64x2_t two = vdupq_n_s64(2);
+  for (; i + 2 <= n; i += 2, ix = vaddq_s64(ix, two)) {
+    const float64x2_t x = vld1q_f64(key + i);
+    const uint64x2_t gt = vcgtq_f64(x, tv);
+    const uint64x2_t in = vandq_u64(vcleq_f64(x, tv), vcgeq_f64(x, bv));
+    const float64x2_t y = vbslq_f64(gt, pinf, vbslq_f64(in, x, ninf));
+    vst1q_f64(key + i, y);
+    up += KIndex(vaddvq_u64(vshrq_n_u64(vceqq_f64(y, pinf), 63)));
+    nb += pack_store(band + nb, ix, in);
+  }
 #endif
   for (; i < n; ++i) {
     const double x = key[i];
@@ -755,6 +838,23 @@ KIndex take_winners(const double* key, KIndex n, double t, KIndex equal_left, KI
     }
     c += pack_store(out + c, ix, gt);
   }
+#elif BFA_KERNEL_NEON
+  const float64x2_t tv = vdupq_n_f64(t);
+  int64x2_t ix = vaddq_s64(int64x2_t{0, 1}, vdupq_n_s64(base));
+  const int64x2_t two = vdupq_n_s64(2);
+  for (; i + 2 <= n; i += 2, ix = vaddq_s64(ix, two)) {
+    const float64x2_t x = vld1q_f64(key + i);
+    if (equal_left > 0 && vmaxvq_u32(vreinterpretq_u32_u64(vceqq_f64(x, tv))) != 0) {
+      for (KIndex q = i; q < i + 2; ++q) {
+        out[c] = base + q;
+        const bool win = key[q] > t || (key[q] == t && equal_left > 0);
+        equal_left -= KIndex(key[q] == t && win);
+        c += KIndex(win);
+      }
+      continue;
+    }
+    c += pack_store(out + c, ix, vcgtq_f64(x, tv));
+  }
 #endif
   for (; i < n; ++i) {
     out[c] = base + i;
@@ -781,6 +881,14 @@ KIndex outside(const float* x, KIndex n, double top, double bottom, KIndex base,
     const __m256d v = _mm256_cvtps_pd(_mm_loadu_ps(x + i));
     const __m256d m = _mm256_or_pd(_mm256_cmp_pd(v, tv, _CMP_GE_OQ), _mm256_cmp_pd(v, bv, _CMP_LE_OQ));
     c += pack_store(out + c, ix, _mm256_movemask_pd(m));
+  }
+#elif BFA_KERNEL_NEON
+  const float64x2_t tv = vdupq_n_f64(top), bv = vdupq_n_f64(bottom);
+  int64x2_t ix = vaddq_s64(int64x2_t{0, 1}, vdupq_n_s64(base));
+  const int64x2_t two = vdupq_n_s64(2);
+  for (; i + 2 <= n; i += 2, ix = vaddq_s64(ix, two)) {
+    const float64x2_t v = vcvt_f64_f32(vld1_f32(x + i));
+    c += pack_store(out + c, ix, vorrq_u64(vcgeq_f64(v, tv), vcleq_f64(v, bv)));
   }
 #endif
   for (; i < n; ++i) {

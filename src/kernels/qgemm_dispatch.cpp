@@ -9,6 +9,10 @@
 #include "bfa/precision.hpp"
 #include "kernel_override.hpp"
 
+#if BFA_AARCH64_KERNELS && defined(__linux__)
+#include <sys/auxv.h>  // getauxval(AT_HWCAP)
+#endif
+
 namespace bfa {
 namespace kernels {
 namespace baseline {
@@ -28,15 +32,44 @@ namespace avx512bf16 {
 extern const detail::QuantKernels quant_table;
 }
 #endif
+#if BFA_AARCH64_KERNELS
+namespace neon {
+extern const detail::QuantKernels quant_table;
+}
+namespace neondot {  // extension table (qgemm_kernels_neondot.cpp)
+extern const detail::QuantKernels quant_table;
+}
+#endif
 }  // namespace kernels
 
 // Which reduced precisions the active set runs faster than fp32 (precision.hpp). The
 // baseline set's int8 is plain integer code (no u8·s8 multiply-add before SSSE3), about
 // 12x slower than the fp32 GEMM it would replace; bf16 runs where the table has the
-// `vdpbf16ps` kernel (the AVX-512 set on CPUs with AVX-512 BF16).
+// `vdpbf16ps` kernel (the AVX-512 set on CPUs with AVX-512 BF16). On AArch64 int8 runs
+// where the NEON set has the `sdot` kernel (16 multiply-adds an instruction, against 4 for
+// an fp32 FMA); the widening-multiply kernel without it does about 5, before the
+// quantisation, not clearly faster than fp32 for its cost in kept tokens, so fp32 runs
+// there unless int8 is forced (neither kernel is timed on ARM hardware:
+// docs/performance.md).
+namespace {
+bool int8_faster_than_fp32() {
+  switch (active_isa()) {
+    case Isa::avx2:
+    case Isa::avx512:
+      return true;
+    case Isa::neon: {
+      const detail::QuantKernels* dot = detail::dotprod_int8_kernels();
+      return dot != nullptr && detail::quant_kernels().gemm_int8 == dot->gemm_int8;
+    }
+    default:
+      return false;
+  }
+}
+}  // namespace
+
 HeadPrecision running_head_precision(HeadPrecision requested, bool force) {
   if (force || requested == HeadPrecision::fp32) return requested;
-  if (requested == HeadPrecision::int8 && active_isa() != Isa::baseline) return requested;
+  if (requested == HeadPrecision::int8 && int8_faster_than_fp32()) return requested;
   if (requested == HeadPrecision::bf16 && detail::quant_kernels().gemm_bf16 != nullptr)
     return requested;
   return HeadPrecision::fp32;
@@ -74,7 +107,33 @@ QuantKernels avx512_table() noexcept {
   return k;
 }
 #endif
+
+#if BFA_AARCH64_KERNELS
+bool cpu_has_dotprod() noexcept {
+#if defined(__linux__) && defined(HWCAP_ASIMDDP)
+  return (getauxval(AT_HWCAP) & HWCAP_ASIMDDP) != 0;
+#else
+  return false;  // no portable way to ask: the widening-multiply kernel runs
+#endif
+}
+
+// BFA_HEAD_KERNELS=plain keeps the NEON set's own int8 kernel on a CPU with `sdot`.
+QuantKernels neon_table() noexcept {
+  QuantKernels k = plain_quant_kernels(Isa::neon);
+  const char* env = std::getenv("BFA_HEAD_KERNELS");
+  if (env != nullptr && std::strcmp(env, "plain") == 0) return k;
+  if (const QuantKernels* d = dotprod_int8_kernels()) k = extend_quant_kernels(k, *d);
+  return k;
+}
+#endif
 }  // namespace
+
+const QuantKernels* dotprod_int8_kernels() noexcept {
+#if BFA_AARCH64_KERNELS
+  if (isa_supported(Isa::neon) && cpu_has_dotprod()) return &kernels::neondot::quant_table;
+#endif
+  return nullptr;
+}
 
 const QuantKernels* vnni_int8_kernels() noexcept {
 #if BFA_X86_KERNELS
@@ -115,6 +174,12 @@ const QuantKernels& quant_kernels() {
     return t;
   }
 #endif
+#if BFA_AARCH64_KERNELS
+  if (isa == Isa::neon) {
+    static const QuantKernels t = neon_table();
+    return t;
+  }
+#endif
   return plain_quant_kernels(isa);
 }
 
@@ -129,6 +194,13 @@ const QuantKernels& plain_quant_kernels(Isa isa) noexcept {
     case Isa::avx2: {
       static const QuantKernels t =
           named(kernels::avx2::quant_table, "vpmaddubsw (AVX2), 3 rows x 16 channels");
+      return t;
+    }
+#endif
+#if BFA_AARCH64_KERNELS
+    case Isa::neon: {
+      static const QuantKernels t =
+          named(kernels::neon::quant_table, "smull/smlal/sadalp (NEON), 2 rows x 16 channels");
       return t;
     }
 #endif

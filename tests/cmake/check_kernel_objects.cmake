@@ -1,11 +1,11 @@
 # The one-definition check of the per-instruction-set kernel objects (src/kernels/): each
 # may define only symbols of its own namespace (bfa::kernels::<set>), and none weak or
 # unique ones, which the linker would merge with other objects' copies (so code built
-# for AVX-512 could run where the baseline was chosen).
+# for AVX-512, or with the dot product, could run where the baseline was chosen).
 # -DNM=<nm> -DOBJECTS=<list of objects>
 set(checked 0)
 foreach(obj IN LISTS OBJECTS)
-  if(NOT obj MATCHES "kernels_(baseline|avx2|avx512|avx512vnni|avx512bf16|avx512emu|avx512xemu)\\.cpp\\.o(bj)?$")
+  if(NOT obj MATCHES "kernels_(baseline|avx2|avx512|avx512vnni|avx512bf16|avx512emu|avx512xemu|neondot|neon)\\.cpp\\.o(bj)?$")
     continue()
   endif()
   set(isa ${CMAKE_MATCH_1})

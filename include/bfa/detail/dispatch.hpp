@@ -5,16 +5,18 @@
 /// The SAW sums (double and float), the exact recomputation of single targets, the
 /// partition rounds of the k-th largest, the selection's linear passes (ranking keys,
 /// bands, winners, extremes, conversions, normalisation), the per-view row sums and the
-/// heads' GELU (float) are compiled three
-/// times in src/kernels/ (baseline x86-64, AVX2 + FMA, AVX-512) and one set is chosen
-/// once, from the CPU, at the first call: the default build is as fast as one compiled
-/// with -march=native for these kernels, whatever flags the library or its caller used.
+/// heads' GELU (float) are compiled once per instruction set in src/kernels/ (the
+/// portable baseline on every architecture; AVX2 + FMA and AVX-512 on x86-64; NEON on
+/// AArch64) and one set is chosen once, from the CPU, at the first call: the default
+/// build is as fast as one compiled with -march=native for these kernels, whatever flags
+/// the library or its caller used.
 ///
-/// The environment variable `BFA_ISA` (`baseline`, `avx2`, `avx512`) or `set_isa` forces a
-/// set (tests run every set the machine has); a set the CPU lacks is refused. Every set
-/// gives the same kept indices: the double SAW is unfused (each product rounded, then
-/// added) on every set, the row sums are plain adds in row order, and the float pass's
-/// error bound covers both its fused and unfused forms (docs/semantics.md).
+/// The environment variable `BFA_ISA` (`baseline`, `avx2`, `avx512`, `neon`) or `set_isa`
+/// forces a set (tests run every set the machine has); a set the CPU lacks, or one of
+/// another architecture, is refused. Every set gives the same kept indices: the double SAW
+/// is unfused (each product rounded, then added) on every set, the row sums are plain adds
+/// in row order, and the float pass's error bound covers both its fused and unfused forms
+/// (docs/semantics.md).
 ///
 /// Only plain structs and function pointers cross this header: no Eigen type and no
 /// inline code is shared between the per-instruction-set objects and their callers.
@@ -25,12 +27,13 @@ namespace bfa {
 
 /// The instruction sets the kernels are compiled for.
 enum class Isa {
-  baseline,  ///< x86-64 (SSE2); also every non-x86 build
-  avx2,      ///< AVX2 + FMA
-  avx512,    ///< AVX-512 F/DQ/BW/VL
+  baseline,  ///< portable C++ (SSE2 code on x86-64, Advanced SIMD code on AArch64)
+  avx2,      ///< x86-64: AVX2 + FMA
+  avx512,    ///< x86-64: AVX-512 F/DQ/BW/VL
+  neon,      ///< AArch64: Advanced SIMD (every AArch64 CPU), `sdot` where it has it
 };
 
-/// "baseline", "avx2", "avx512".
+/// "baseline", "avx2", "avx512", "neon".
 const char* to_string(Isa isa) noexcept;
 
 /// The best set this CPU runs.
@@ -71,7 +74,7 @@ struct Kernels {
                      double* const* dst);
   /// The float R of `views` (1..6) views of one grid, from a table of one-row tiles: for
   /// target row rt the source rows rt − d and rt + d are added first, then each such
-  /// row pair is summed over its columns on its own (fused on AVX2/AVX-512), then the
+  /// row pair is summed over its columns on its own (fused on AVX2/AVX-512/NEON), then the
   /// pairs, d ascending. Where a tile row holds too few tiles for the views (fewer than 6
   /// accumulators), in raster order instead, each source row summed on its own, then
   /// the rows. `scratch` holds views·rows·cols floats.

@@ -33,6 +33,13 @@
 /// another order than the emulation's fp32 GEMM, and bf16 denormals read as zero; see
 /// precision.hpp). A layer keeps the table it was configured with (LayerGemm).
 ///
+/// AArch64 (src/kernels/qgemm_impl.inc, qgemm_kernels_neondot.cpp): the NEON set's int8
+/// product multiplies with widening instructions (`smull`, `smlal`, then `sadalp`; two
+/// products per int16 lane, so nothing saturates); where the CPU has the dot-product
+/// extension (Linux: getauxval(AT_HWCAP) & HWCAP_ASIMDDP) its table gains an `sdot`
+/// kernel (four u·w products into one exact int32 lane; u ≤ 127 is a valid signed byte),
+/// packed in panels of 16 channels. Both give every set's bits. bf16 runs emulated there.
+///
 /// Only plain structs and function pointers cross this header (see dispatch.hpp).
 
 #include <cstdint>
@@ -106,7 +113,8 @@ struct QuantKernels {
 };
 
 /// The set chosen with detail::kernels(): on the AVX-512 set, with the VNNI int8 and the
-/// BF16 kernels where the CPU has those instructions, unless the environment variable
+/// BF16 kernels where the CPU has those instructions, on the NEON set with the `sdot`
+/// int8 kernel where it has the dot-product extension, unless the environment variable
 /// `BFA_HEAD_KERNELS=plain` (read once) keeps the set's own; or a test's table
 /// (src/kernels/kernel_override.hpp).
 const QuantKernels& quant_kernels();
@@ -119,6 +127,10 @@ const QuantKernels& plain_quant_kernels(Isa isa) noexcept;
 /// (only their own entries set), or nullptr where this build or CPU lacks the instructions.
 const QuantKernels* vnni_int8_kernels() noexcept;
 const QuantKernels* bf16_kernels() noexcept;
+
+/// The extension table of the AArch64 `sdot` int8 kernel (over the NEON set's), or
+/// nullptr where this build or CPU lacks the dot-product extension.
+const QuantKernels* dotprod_int8_kernels() noexcept;
 
 /// `base` with the entries `ext` sets (non-null: gemm_int8 with its int8_panel and
 /// int8_kernel, quantize_rows, to_bf16 with gemm_bf16 and bf16_kernel) in their place.
