@@ -23,6 +23,10 @@ option(BFA_NATIVE "Compile bfa and what links it with -O3 -march=native (opt-in)
 set(BFA_WITH_BLAS AUTO CACHE STRING
     "Head GEMMs through OpenBLAS: AUTO (when found), ON (required), OFF (Eigen's kernel)")
 set_property(CACHE BFA_WITH_BLAS PROPERTY STRINGS AUTO ON OFF)
+# The pictures (bfa::viz) need libpng and Cairo; nothing else in bfa does.
+set(BFA_VIZ AUTO CACHE STRING
+    "The pictures (bfa::viz, bfa viz, bfa.viz): AUTO (when libpng and Cairo are found), ON (required), OFF")
+set_property(CACHE BFA_VIZ PROPERTY STRINGS AUTO ON OFF)
 option(BFA_BUILD_FUZZ "Build the libFuzzer harnesses (needs clang)" OFF)
 option(BFA_PYTHON "Build the Python module (pybind11, for /usr/bin/python3)" OFF)
 option(BFA_LIBTORCH "Build the LibTorch runtime example and its end-to-end benchmark" OFF)
@@ -76,19 +80,23 @@ if(BFA_USE_BLAS)
 endif()
 
 # The pictures (include/bfa/viz.hpp): a library of their own, so that only its users need
-# Cairo and libpng; bfa::bfa and its headers do not.
-add_library(bfa_viz
-  src/viz/image.cpp
-  src/viz/canvas.cpp
-  src/viz/selection_figures.cpp
-  src/viz/timeline.cpp)
-add_library(bfa::viz ALIAS bfa_viz)
-target_link_libraries(bfa_viz PUBLIC bfa PRIVATE PNG::PNG PkgConfig::BFA_CAIRO)
-set_target_properties(bfa_viz PROPERTIES
-  VERSION ${PROJECT_VERSION}
-  SOVERSION ${PROJECT_VERSION_MAJOR}
-  POSITION_INDEPENDENT_CODE ON
-  EXPORT_NAME viz)
+# Cairo and libpng; bfa::bfa and its headers do not. Built where BFA_VIZ finds them
+# (cmake/BfaDependencies.cmake); the CLI and the Python module then draw pictures
+# (BFA_WITH_VIZ=1), and say that they cannot otherwise.
+if(BFA_USE_VIZ)
+  add_library(bfa_viz
+    src/viz/image.cpp
+    src/viz/canvas.cpp
+    src/viz/selection_figures.cpp
+    src/viz/timeline.cpp)
+  add_library(bfa::viz ALIAS bfa_viz)
+  target_link_libraries(bfa_viz PUBLIC bfa PRIVATE PNG::PNG PkgConfig::BFA_CAIRO)
+  set_target_properties(bfa_viz PROPERTIES
+    VERSION ${PROJECT_VERSION}
+    SOVERSION ${PROJECT_VERSION_MAJOR}
+    POSITION_INDEPENDENT_CODE ON
+    EXPORT_NAME viz)
+endif()
 
 # Flags for bfa's own executables (tests, CLI, benchmarks): warnings, and optionally
 # native code generation. Never applied to the library users link.

@@ -18,13 +18,48 @@ if(NOT TARGET nlohmann_json::nlohmann_json)
 endif()
 
 # The pictures' libraries (bfa::viz only): libpng, and Cairo (Debian: libcairo2-dev),
-# which has no CMake package of its own, through pkg-config.
-if(NOT TARGET PNG::PNG)
-  find_package(PNG REQUIRED)
+# which has no CMake package of its own, through pkg-config. BFA_USE_VIZ: whether bfa::viz,
+# `bfa viz`, the demo's pictures and bfa.viz are built (BFA_VIZ AUTO, ON or OFF); the core
+# library, the CLI's other commands and the Python module build either way.
+set(BFA_USE_VIZ OFF)
+if(BFA_VIZ STREQUAL "AUTO")
+  if(NOT TARGET PNG::PNG)
+    find_package(PNG QUIET)
+  endif()
+  if(NOT TARGET PkgConfig::BFA_CAIRO)
+    find_package(PkgConfig QUIET)
+    if(PkgConfig_FOUND)
+      pkg_check_modules(BFA_CAIRO QUIET IMPORTED_TARGET GLOBAL cairo>=1.14)
+    endif()
+  endif()
+  if(TARGET PNG::PNG AND TARGET PkgConfig::BFA_CAIRO)
+    set(BFA_USE_VIZ ON)
+  endif()
+elseif(BFA_VIZ)
+  if(NOT TARGET PNG::PNG)
+    find_package(PNG)
+  endif()
+  if(NOT TARGET PkgConfig::BFA_CAIRO)
+    find_package(PkgConfig)
+    if(PkgConfig_FOUND)
+      pkg_check_modules(BFA_CAIRO IMPORTED_TARGET GLOBAL cairo>=1.14)
+    endif()
+  endif()
+  if(NOT TARGET PNG::PNG OR NOT TARGET PkgConfig::BFA_CAIRO)
+    message(FATAL_ERROR "BFA_VIZ=ON but libpng or Cairo (through pkg-config) is not found "
+                        "(Debian: libpng-dev libcairo2-dev pkg-config); BFA_VIZ=AUTO builds "
+                        "without the pictures")
+  endif()
+  set(BFA_USE_VIZ ON)
 endif()
-if(NOT TARGET PkgConfig::BFA_CAIRO)
-  find_package(PkgConfig REQUIRED)
-  pkg_check_modules(BFA_CAIRO REQUIRED IMPORTED_TARGET GLOBAL cairo>=1.14)
+if(BFA_USE_VIZ)
+  message(STATUS "bfa: pictures on (bfa::viz; libpng and Cairo; BFA_VIZ=${BFA_VIZ})")
+elseif(BFA_VIZ STREQUAL "AUTO")
+  message(STATUS "bfa: pictures off: libpng or Cairo not found (Debian: libpng-dev "
+                 "libcairo2-dev); bfa::viz, `bfa viz` and bfa.viz are not built")
+else()
+  message(STATUS "bfa: pictures off (BFA_VIZ=${BFA_VIZ}); bfa::viz, `bfa viz` and bfa.viz "
+                 "are not built")
 endif()
 
 # BFA_USE_BLAS: whether the head GEMMs go to OpenBLAS (BFA_WITH_BLAS AUTO, ON or OFF).

@@ -34,13 +34,14 @@ if(BFA_CONSUMER_TESTS)
            COMMAND ${CMAKE_COMMAND} -DMODE=subdirectory -DSOURCE=${consumer_src}
                    -DWORK=${consumer_work}/subdirectory -DBFA_SOURCE_DIR=${PROJECT_SOURCE_DIR}
                    "-DFLAGS=${consumer_asan}" "-DLIB_FLAGS=${consumer_native}"
+                   -DVIZ=${BFA_VIZ} -DEXPECT_VIZ=${BFA_USE_VIZ}
                    -P ${CMAKE_CURRENT_SOURCE_DIR}/cmake/run_consumer.cmake)
   add_test(NAME consumer.install
            COMMAND ${CMAKE_COMMAND} --install ${PROJECT_BINARY_DIR} --prefix ${consumer_work}/prefix)
   add_test(NAME consumer.find_package
            COMMAND ${CMAKE_COMMAND} -DMODE=package -DSOURCE=${consumer_src}
                    -DWORK=${consumer_work}/package -DPREFIX=${consumer_work}/prefix
-                   "-DFLAGS=${consumer_native} ${consumer_asan}"
+                   "-DFLAGS=${consumer_native} ${consumer_asan}" -DEXPECT_VIZ=${BFA_USE_VIZ}
                    -P ${CMAKE_CURRENT_SOURCE_DIR}/cmake/run_consumer.cmake)
   # The public headers, as installed, against their recorded list.
   add_test(NAME consumer.installed_headers
@@ -55,10 +56,14 @@ endif()
 
 # --- test executables (one line per area) ---
 bfa_add_test(bfa_io_tests safetensors_test.cpp file_test.cpp)
-# file_test writes and reads PNGs through the viz library (atomic writes, FIFO refusal).
-target_link_libraries(bfa_io_tests PRIVATE bfa::viz)
-bfa_add_test(bfa_viz_tests viz_test.cpp)
-target_link_libraries(bfa_viz_tests PRIVATE bfa::viz PNG::PNG)
+# file_test writes and reads PNGs through the viz library (atomic writes, FIFO refusal),
+# where it is built (BFA_VIZ).
+if(TARGET bfa::viz)
+  target_link_libraries(bfa_io_tests PRIVATE bfa::viz)
+  target_compile_definitions(bfa_io_tests PRIVATE BFA_TEST_VIZ=1)
+  bfa_add_test(bfa_viz_tests viz_test.cpp)
+  target_link_libraries(bfa_viz_tests PRIVATE bfa::viz PNG::PNG)
+endif()
 bfa_add_test(bfa_core_tests
   tensor_test.cpp mlp_test.cpp heads_test.cpp spatial_weighting_test.cpp selection_test.cpp
   pruner_test.cpp limits_test.cpp dispatch_test.cpp precision_test.cpp)
@@ -145,20 +150,30 @@ if(TARGET bfa_cli)
   target_compile_definitions(bfa_cli_tests PRIVATE BFA_CLI_PATH="$<TARGET_FILE:bfa_cli>")
   add_dependencies(bfa_cli_tests bfa_cli)
   bfa_add_test(bfa_cli_pipeline_tests cli_pipeline_test.cpp)
-  target_link_libraries(bfa_cli_pipeline_tests PRIVATE bfa::viz nlohmann_json::nlohmann_json)
+  target_link_libraries(bfa_cli_pipeline_tests PRIVATE nlohmann_json::nlohmann_json)
   target_compile_definitions(bfa_cli_pipeline_tests PRIVATE BFA_CLI_PATH="$<TARGET_FILE:bfa_cli>")
   add_dependencies(bfa_cli_pipeline_tests bfa_cli)
+  # Where the pictures are built, the CLI draws them and the tests compare them; without,
+  # `bfa viz` says so and the tests check that.
+  if(TARGET bfa::viz)
+    target_link_libraries(bfa_cli_pipeline_tests PRIVATE bfa::viz)
+    target_compile_definitions(bfa_cli_tests PRIVATE BFA_TEST_VIZ=1)
+    target_compile_definitions(bfa_cli_pipeline_tests PRIVATE BFA_TEST_VIZ=1)
+  endif()
   # docs/walkthrough.md followed as a user would: every command run, every output shown
   # compared (walkthrough_test.py says how); the matcher's own check that it can fail.
+  # (The walkthrough draws pictures: not in a build without them.)
   find_program(BFA_DOC_PYTHON python3 PATHS /usr/bin NO_DEFAULT_PATH)
   if(BFA_DOC_PYTHON)
-    add_test(NAME walkthrough.doc
-             COMMAND ${BFA_DOC_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/walkthrough_test.py
-                     --bfa $<TARGET_FILE:bfa_cli> --doc ${PROJECT_SOURCE_DIR}/docs/walkthrough.md
-                     --work ${CMAKE_CURRENT_BINARY_DIR}/tmp/walkthrough)
+    if(TARGET bfa::viz)
+      add_test(NAME walkthrough.doc
+               COMMAND ${BFA_DOC_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/walkthrough_test.py
+                       --bfa $<TARGET_FILE:bfa_cli> --doc ${PROJECT_SOURCE_DIR}/docs/walkthrough.md
+                       --work ${CMAKE_CURRENT_BINARY_DIR}/tmp/walkthrough)
+      set_tests_properties(walkthrough.doc PROPERTIES TIMEOUT 300)
+    endif()
     add_test(NAME walkthrough.matcher
              COMMAND ${BFA_DOC_PYTHON} ${CMAKE_CURRENT_SOURCE_DIR}/walkthrough_test.py --self-test)
-    set_tests_properties(walkthrough.doc PROPERTIES TIMEOUT 300)
   endif()
 endif()
 # The kernels with an AVX-512 path (SAW, the float pass, the k-th largest) and the heads'

@@ -18,7 +18,10 @@
 #include "bfa/io/weights.hpp"
 #include "bfa/pruner.hpp"
 #include "bfa/train.hpp"
+// Where the pictures are built (BFA_VIZ); without them, cli_test checks what bfa viz says.
+#if BFA_TEST_VIZ
 #include "bfa/viz.hpp"
+#endif
 #include "cli_util.hpp"
 
 namespace bfa {
@@ -485,6 +488,7 @@ TEST(CliPipeline, AnnotateTrainPruneKeepsTheTaskRelevantTokens) {
 
 // ---------------------------------------------------------------------------------------
 // viz
+#if BFA_TEST_VIZ
 
 class CliViz : public ::testing::Test {
  protected:
@@ -682,6 +686,8 @@ TEST_F(CliViz, TimelinePlotsInterScoresOfAnEpisodeWithPhaseBands) {
   }
 }
 
+#endif  // BFA_TEST_VIZ
+
 // ---------------------------------------------------------------------------------------
 // errors
 
@@ -733,11 +739,13 @@ TEST(CliPipelineErrors, AreOneLineWithExitTwoForUsageAndOneOtherwise) {
   write_text(bp, "0 0 5 target 0 0 1 1\n");
   expect_one_line_error(bfa_cli("annotate --boxes " + bp + " --grid 4x4" + out), 1, bp + ":1");
 
+#if BFA_TEST_VIZ
   expect_one_line_error(bfa_cli("viz"), 2);
   expect_one_line_error(bfa_cli("viz heatmap --weights w --output o.png"), 2,
                         "give --tokens, or --features with --episode and --frame");
   expect_one_line_error(bfa_cli("viz heatmap --weights w --tokens t --features f --output o.png"),
                         2, "excludes");
+#endif
 }
 
 // Issue 16: train refuses an output it cannot write, or that is one of its inputs, before
@@ -1029,10 +1037,12 @@ TEST(CliPipelineHelp, ListsTheNewCommands) {
   EXPECT_EQ(r.status, 0);
   for (const char* c : {"annotate", "train", "viz", "eval"})
     EXPECT_NE(r.out.find(c), std::string::npos) << c;
+#if BFA_TEST_VIZ
   r = bfa_cli("viz --help");
   EXPECT_EQ(r.status, 0);
   for (const char* c : {"heatmap", "overlay", "select", "timeline"})
     EXPECT_NE(r.out.find(c), std::string::npos) << c;
+#endif
   r = bfa_cli("train --help");
   EXPECT_NE(r.out.find("--heldout-fraction"), std::string::npos);
 }

@@ -215,11 +215,13 @@ TEST(Cli, UsageErrorsPointAtTheHelpThatExplainsThem) {
   EXPECT_NE(r.err.find("unknown command 'nope' (the commands: select, prune, inspect"),
             std::string::npos)
       << r.err;
+#if BFA_TEST_VIZ
   r = bfa_cli("viz nope");
   EXPECT_EQ(r.status, 2);
   EXPECT_NE(r.err.find("unknown command 'nope' (the commands: "), std::string::npos) << r.err;
   EXPECT_NE(r.err.find("overlay"), std::string::npos) << r.err;
   EXPECT_NE(r.err.find("(see bfa viz --help)"), std::string::npos) << r.err;
+#endif
   r = bfa_cli("select --nope");
   EXPECT_EQ(r.status, 2);
   EXPECT_NE(r.err.find("unknown option '--nope' (see bfa select --help)"), std::string::npos)
@@ -231,10 +233,43 @@ TEST(Cli, UsageErrorsPointAtTheHelpThatExplainsThem) {
   r = bfa_cli("");
   EXPECT_EQ(r.status, 2);
   EXPECT_NE(r.err.find("A subcommand is required"), std::string::npos) << r.err;
+#if BFA_TEST_VIZ
   r = bfa_cli("viz overlay --output x.png");
   EXPECT_EQ(r.status, 2);
   EXPECT_NE(r.err.find("(see bfa viz overlay --help)"), std::string::npos) << r.err;
+#endif
 }
+
+#if !BFA_TEST_VIZ
+// A build without the pictures (BFA_VIZ): every picture command, well formed or not, is
+// refused with one line that says why (exit 1: nothing was wrong with the command), and
+// the other commands and the demo run (the demo says it drew nothing).
+TEST(Cli, PictureCommandsSayThisBuildHasNoPictures) {
+  for (const char* args : {"viz", "viz overlay --output x.png", "viz nope",
+                           "viz heatmap --weights w --tokens t --output o.png"}) {
+    const CliRun r = bfa_cli(args);
+    EXPECT_EQ(r.status, 1) << "bfa " << args << "\n" << r.err;
+    EXPECT_TRUE(r.out.empty()) << r.out;
+    EXPECT_NE(r.err.find("bfa viz: this bfa was built without the pictures"), std::string::npos)
+        << r.err;
+    EXPECT_NE(r.err.find("libpng"), std::string::npos) << r.err;
+    EXPECT_EQ(r.err.find('\n'), r.err.size() - 1) << r.err;
+  }
+  EXPECT_NE(bfa_cli("--help").out.find("viz"), std::string::npos);
+  const std::string out = tmp("cli_demo_no_pictures");
+  std::filesystem::remove_all(out);
+  const CliRun demo = bfa_cli(
+      "demo --frames 8 --train-episodes 1 --heldout-episodes 1 --epochs 0 "
+      "--dim 8 --output " +
+      out);
+  EXPECT_EQ(demo.status, 0) << demo.err;
+  EXPECT_NE(demo.out.find("pictures: not drawn: this bfa was built without the pictures"),
+            std::string::npos)
+      << demo.out;
+  EXPECT_TRUE(std::filesystem::exists(out + "/quality.md"));
+  EXPECT_FALSE(std::filesystem::exists(out + "/summary.png"));
+}
+#endif
 
 // Text or random bytes given where a safetensors file belongs are named as such, with the
 // path, by every command that reads one.

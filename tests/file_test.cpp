@@ -24,7 +24,9 @@
 #include "bfa/annotate.hpp"
 #include "bfa/io/safetensors.hpp"
 #include "bfa/io/tokens.hpp"
+#if BFA_TEST_VIZ  // the PNG writer and reader, where the pictures are built (BFA_VIZ)
 #include "bfa/viz.hpp"
+#endif
 
 namespace {
 
@@ -126,7 +128,8 @@ TEST(AtomicWrite, AFailedWriteKeepsThePreviousFileAndLeavesNoTemporary) {
   EXPECT_EQ(with_file_size_limit(16 << 10, [&] { writer_of(16 << 10, 2.0f).write(path); }), 0);
   EXPECT_EQ(read_all(path), before);
   EXPECT_TRUE(others(dir, {"heads.safetensors"}).empty());
-  // The same through the other writers: PNG and phase files.
+#if BFA_TEST_VIZ
+  // The same through the PNG writer.
   const std::string png = (dir / "p.png").string();
   bfa::viz::write_png(png, bfa::viz::Image(4, 4));
   const Bytes png_before = read_all(png);
@@ -140,6 +143,7 @@ TEST(AtomicWrite, AFailedWriteKeepsThePreviousFileAndLeavesNoTemporary) {
             0);
   EXPECT_EQ(read_all(png), png_before);
   EXPECT_TRUE(others(dir, {"heads.safetensors", "p.png"}).empty());
+#endif
   fs::remove_all(dir);
 }
 
@@ -255,7 +259,9 @@ TEST(Readers, AFifoIsRefusedWithoutBlocking) {
   EXPECT_EQ(refused_promptly([&] { bfa::io::load_tokens<float>(fifo); }), 0);
   EXPECT_EQ(refused_promptly([&] { bfa::load_boxes(fifo); }), 0);
   EXPECT_EQ(refused_promptly([&] { bfa::load_phase_intervals(fifo); }), 0);
+#if BFA_TEST_VIZ
   EXPECT_EQ(refused_promptly([&] { bfa::viz::read_png(fifo); }), 0);
+#endif
   EXPECT_THROW(bfa::io::read_regular_file("/dev/null", "file"), IoError);  // a device
   fs::remove_all(dir);
 }

@@ -14,12 +14,15 @@
 #include "bfa/pruner.hpp"
 #include "bfa/quality.hpp"
 #include "bfa/strategies.hpp"
-#include "bfa/viz.hpp"
 #include "commands.hpp"
+#if BFA_WITH_VIZ
+#include "bfa/viz.hpp"
+#endif
 
 namespace bfa::cli {
 namespace {
 
+#if BFA_WITH_VIZ
 // A stand-in camera image for a synthetic view: the table in grey, distractors blue, the
 // targets orange and the grippers green, at the encoder's pixel size.
 viz::Image scene_image(const Episode& e, const Frame& f, Index v) {
@@ -81,6 +84,7 @@ std::vector<viz::Phase> interaction_bands(const Episode& e) {
   }
   return bands;
 }
+#endif  // BFA_WITH_VIZ
 
 // The bound on the work of one demo call (commands.hpp, docs/reliability.md).
 void check_demo_limits(const QualityOptions& q) {
@@ -106,6 +110,76 @@ void check_demo_limits(const QualityOptions& q) {
                      std::to_string(Index(n)) + " x --dim) but the limit is " +
                      std::to_string(limits::kDemoTokenValues) + "; lower one of them");
 }
+
+#if BFA_WITH_VIZ
+// Draws the pictures of one held-out episode into `out`; returns the lines that list them.
+template <class Say>
+std::vector<std::string> draw_pictures(const QualityReport& rep, const QualityOptions& q,
+                                       const std::filesystem::path& out, Say say) {
+  const Episode& e = rep.heldout.front();
+  const Index shown = showcase_frame(e);
+  const Frame& f = e.frames[std::size_t(shown)];
+  const auto names = camera_names(e.num_arms());
+  Pruner<float> pruner(rep.heads, e.layout);
+  const Selection s = pruner.select(token_map(f.tokens));
+  std::vector<viz::Image> images;
+  for (Index v = 0; v < e.num_views(); ++v) images.push_back(scene_image(e, f, v));
+  const std::string frame_note = " (held-out frame " + std::to_string(shown) + ")";
+  viz::HeatmapOptions h;
+  h.view_names = names;
+  h.title = "S_intra" + frame_note;
+  const viz::Image intra = viz::render_heatmap(e.layout, s.intra, {}, h);
+  h.title = "refined S (SAW + minmax)" + frame_note;
+  const viz::Image refined = viz::render_heatmap(e.layout, s.refined, {}, h);
+  viz::OverlayOptions ov;
+  ov.view_names = names;
+  ov.title = "BFA++ kept tokens" + frame_note + ": green gripper, orange target, blue distractors";
+  const viz::Image kept = viz::render_kept_overlay(e.layout, s.kept, images, ov);
+  StrategyOptions so;
+  so.seed = q.seed;
+  auto random = make_strategy("random", e.layout, so);
+  StrategyInputs in;
+  in.intra = s.intra;
+  in.inter = s.inter;
+  const StrategyResult rr = random->run(in);
+  ov.title = "random drop, same K" + frame_note;
+  const viz::Image kept_random = viz::render_kept_overlay(e.layout, rr.kept, images, ov);
+  std::vector<float> inter;
+  for (const Frame& fr : e.frames) {
+    const Selection& x = pruner.select(token_map(fr.tokens));
+    inter.insert(inter.end(), x.inter.begin(), x.inter.end());
+  }
+  viz::TimelineOptions tl;
+  tl.title = "S_inter of each camera over held-out episode 0 (bands: arms interacting, L/R)";
+  tl.camera_names = names;
+  tl.phases = interaction_bands(e);
+  const viz::Image timeline = viz::render_inter_timeline(inter, e.num_views(), tl);
+  const std::vector<std::pair<std::string, const viz::Image*>> pictures{
+      {"intra_heatmap.png", &intra},
+      {"refined_heatmap.png", &refined},
+      {"kept_bfapp.png", &kept},
+      {"kept_random.png", &kept_random},
+      {"inter_timeline.png", &timeline}};
+  say("pictures: drawing " + std::to_string(pictures.size() + 1) + " PNG files");
+  std::vector<viz::Image> all;
+  std::vector<std::string> lines;
+  for (const auto& [name, img] : pictures) {
+    viz::write_png((out / name).string(), *img);
+    all.push_back(*img);
+    lines.push_back((out / name).string());
+  }
+  viz::write_png((out / "summary.png").string(), viz::stack_vertical(all, 16));
+  lines.push_back((out / "summary.png").string() + "  (all of the above)");
+  return lines;
+}
+#else
+template <class Say>
+std::vector<std::string> draw_pictures(const QualityReport&, const QualityOptions&,
+                                       const std::filesystem::path&, Say say) {
+  say("pictures: not drawn: " + std::string(kNoPictures));
+  return {};
+}
+#endif
 
 }  // namespace
 
@@ -170,63 +244,11 @@ void add_demo(CLI::App& root) {
     io::write_file_atomically((out / "quality.json").string(), quality_json(rep) + "\n");
     io::save_heads((out / "heads.safetensors").string(), rep.heads);
 
-    // Pictures of one held-out episode.
-    const Episode& e = rep.heldout.front();
-    const Index shown = showcase_frame(e);
-    const Frame& f = e.frames[std::size_t(shown)];
-    const auto names = camera_names(e.num_arms());
-    Pruner<float> pruner(rep.heads, e.layout);
-    const Selection s = pruner.select(token_map(f.tokens));
-    std::vector<viz::Image> images;
-    for (Index v = 0; v < e.num_views(); ++v) images.push_back(scene_image(e, f, v));
-    const std::string frame_note = " (held-out frame " + std::to_string(shown) + ")";
-    viz::HeatmapOptions h;
-    h.view_names = names;
-    h.title = "S_intra" + frame_note;
-    const viz::Image intra = viz::render_heatmap(e.layout, s.intra, {}, h);
-    h.title = "refined S (SAW + minmax)" + frame_note;
-    const viz::Image refined = viz::render_heatmap(e.layout, s.refined, {}, h);
-    viz::OverlayOptions ov;
-    ov.view_names = names;
-    ov.title =
-        "BFA++ kept tokens" + frame_note + ": green gripper, orange target, blue distractors";
-    const viz::Image kept = viz::render_kept_overlay(e.layout, s.kept, images, ov);
-    StrategyOptions so;
-    so.seed = a->quality.seed;
-    auto random = make_strategy("random", e.layout, so);
-    StrategyInputs in;
-    in.intra = s.intra;
-    in.inter = s.inter;
-    const StrategyResult rr = random->run(in);
-    ov.title = "random drop, same K" + frame_note;
-    const viz::Image kept_random = viz::render_kept_overlay(e.layout, rr.kept, images, ov);
-    std::vector<float> inter;
-    for (const Frame& fr : e.frames) {
-      const Selection& x = pruner.select(token_map(fr.tokens));
-      inter.insert(inter.end(), x.inter.begin(), x.inter.end());
-    }
-    viz::TimelineOptions tl;
-    tl.title = "S_inter of each camera over held-out episode 0 (bands: arms interacting, L/R)";
-    tl.camera_names = names;
-    tl.phases = interaction_bands(e);
-    const viz::Image timeline = viz::render_inter_timeline(inter, e.num_views(), tl);
-    const std::vector<std::pair<std::string, const viz::Image*>> pictures{
-        {"intra_heatmap.png", &intra},
-        {"refined_heatmap.png", &refined},
-        {"kept_bfapp.png", &kept},
-        {"kept_random.png", &kept_random},
-        {"inter_timeline.png", &timeline}};
-    say("pictures: drawing " + std::to_string(pictures.size() + 1) + " PNG files");
-    std::vector<viz::Image> all;
-    for (const auto& [name, img] : pictures) {
-      viz::write_png((out / name).string(), *img);
-      all.push_back(*img);
-    }
-    viz::write_png((out / "summary.png").string(), viz::stack_vertical(all, 16));
+    // Pictures of one held-out episode, where this bfa draws them (BFA_VIZ).
+    const std::vector<std::string> pictures = draw_pictures(rep, a->quality, out, say);
     std::cout << "\nwrote to " << fs::absolute(out).string() << ":\n";
-    for (const auto& [name, img] : pictures) std::cout << "  " << (out / name).string() << "\n";
-    std::cout << "  " << (out / "summary.png").string() << "  (all of the above)\n"
-              << "  " << (out / "quality.md").string() << ", " << (out / "quality.json").string()
+    for (const std::string& line : pictures) std::cout << "  " << line << "\n";
+    std::cout << "  " << (out / "quality.md").string() << ", " << (out / "quality.json").string()
               << ", " << (out / "heads.safetensors").string() << "\n";
     say("done");
   });

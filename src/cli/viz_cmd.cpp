@@ -1,5 +1,8 @@
 // bfa viz heatmap / overlay / select / timeline: the pictures of the paper's Fig. 6 from
-// the command line, drawn by bfa::viz.
+// the command line, drawn by bfa::viz. In a build without the pictures (BFA_VIZ), `bfa viz`
+// is there and says so (the end of this file).
+#include "commands.hpp"
+#if BFA_WITH_VIZ
 #include <algorithm>
 #include <cmath>
 #include <memory>
@@ -423,3 +426,20 @@ void add_viz(CLI::App& root) {
 }
 
 }  // namespace bfa::cli
+
+#else  // BFA_WITH_VIZ
+
+namespace bfa::cli {
+
+void add_viz(CLI::App& root) {
+  CLI::App* viz = root.add_subcommand(
+      "viz", std::string("Draw pictures of the scores and of what is kept: not in this build (") +
+                 kNoPictures + ").");
+  // Whatever follows (a picture command and its options) is taken, and refused as a whole.
+  viz->allow_extras();
+  viz->callback([] { throw std::runtime_error(std::string("bfa viz: ") + kNoPictures); });
+}
+
+}  // namespace bfa::cli
+
+#endif  // BFA_WITH_VIZ
