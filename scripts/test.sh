@@ -3,12 +3,20 @@
 # does the same under AddressSanitizer + UndefinedBehaviorSanitizer (all but
 # Quality.TheDemoDefault, which trains the demo's heads at full length: ~4 min under ASan for
 # code the other quality and training tests also run there), then the tests that use
-# threads under ThreadSanitizer (one executable). This is what CI runs.
+# threads under ThreadSanitizer (one executable), then cross-builds the core library, its
+# tests and the CLI for AArch64 and runs those tests under qemu-user-static (the aarch64
+# preset: every AArch64 kernel set, with and without the dot product; BFA_TEST_AARCH64=0
+# leaves this step out). This is what CI runs.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 jobs="${BFA_JOBS:-$(nproc)}"
+aarch64="${BFA_TEST_AARCH64:-1}"
 
-scripts/install-deps.sh
+if [ "$aarch64" != 0 ]; then
+  scripts/install-deps.sh --aarch64
+else
+  scripts/install-deps.sh
+fi
 
 cmake --preset dev
 cmake --build --preset dev -j "$jobs"
@@ -21,3 +29,9 @@ ctest --preset asan -j "$jobs"
 cmake --preset tsan
 cmake --build --preset tsan -j "$jobs"
 ctest --preset tsan -j "$jobs"
+
+if [ "$aarch64" != 0 ]; then
+  cmake --preset aarch64
+  cmake --build --preset aarch64 -j "$jobs"
+  ctest --preset aarch64 -j "$jobs"
+fi

@@ -1,6 +1,36 @@
 find_package(GTest REQUIRED)
 include(GoogleTest)
 
+# BFA_TEST_SET: all, or core (the library's kernel, selection, heads, pruner, precision and
+# allocation suites, and the kernel objects' isolation check): the AArch64 cross build
+# (the aarch64 preset) runs core under an emulator, where the rest would cost minutes.
+set(BFA_TEST_SET all CACHE STRING "Tests to build: all, or core (see tests/CMakeLists.txt)")
+set_property(CACHE BFA_TEST_SET PROPERTY STRINGS all core)
+# The kernel sets ctest forces on a copy of the core and allocation suites (BFA_ISA): every
+# set of this architecture but its best, which the plain run takes.
+set(bfa_forced_isas "")
+if(CMAKE_SYSTEM_PROCESSOR MATCHES "^(x86_64|AMD64|amd64)$")
+  set(bfa_forced_isas baseline avx2)
+elseif(CMAKE_SYSTEM_PROCESSOR MATCHES "^(aarch64|arm64|ARM64)$")
+  set(bfa_forced_isas baseline)
+endif()
+# Under qemu (the cross build's CMAKE_CROSSCOMPILING_EMULATOR, cmake/aarch64-linux-gnu.cmake)
+# the emulated CPU decides which AArch64 kernels run, as the library reads it from
+# getauxval(AT_HWCAP): the plain run emulates a Neoverse N1 (with the dot product: the NEON
+# set with its sdot int8 kernel), and a copy of the core and allocation suites a
+# Cortex-A72 (NEON without the dot product): nodotprod.*. BFA_TEST_EXPECT_DOTPROD tells the
+# tests which, so that a wrong detection fails. (The aarch64 test preset leaves out the
+# copies' Precision.KeptTokensStayWithinTheBoundAtPi0, ~30 s each under the emulator: its
+# int8 and emulated bf16 heads give the same bits on every set, which Dispatch.* and
+# Precision.* check on every set in each run.)
+set(bfa_qemu_aarch64 OFF)
+set(bfa_test_env "")
+if(CMAKE_CROSSCOMPILING AND CMAKE_SYSTEM_PROCESSOR MATCHES "^(aarch64|arm64|ARM64)$" AND
+   CMAKE_CROSSCOMPILING_EMULATOR MATCHES "qemu")
+  set(bfa_qemu_aarch64 ON)
+  set(bfa_test_env ";QEMU_CPU=neoverse-n1;BFA_TEST_EXPECT_DOTPROD=1")
+endif()
+
 # One executable per area; each test file is named after the header it covers.
 function(bfa_add_test name)
   add_executable(${name} ${ARGN})
@@ -11,7 +41,7 @@ function(bfa_add_test name)
     BFA_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
   gtest_discover_tests(${name} DISCOVERY_MODE PRE_TEST
     PROPERTIES ENVIRONMENT
-      "BFA_TEST_TMP=${CMAKE_CURRENT_BINARY_DIR}/tmp;LSAN_OPTIONS=suppressions=${CMAKE_CURRENT_SOURCE_DIR}/lsan.supp")
+      "BFA_TEST_TMP=${CMAKE_CURRENT_BINARY_DIR}/tmp;LSAN_OPTIONS=suppressions=${CMAKE_CURRENT_SOURCE_DIR}/lsan.supp${bfa_test_env}")
 endfunction()
 
 # Downstream use, both ways: add_subdirectory of the source tree, and find_package after
@@ -22,7 +52,7 @@ endfunction()
 include(CheckCXXCompilerFlag)
 check_cxx_compiler_flag(-march=native BFA_HAS_MARCH_NATIVE)
 option(BFA_CONSUMER_TESTS "Build a consumer project against bfa as part of the suite" ON)
-if(BFA_CONSUMER_TESTS)
+if(BFA_CONSUMER_TESTS AND BFA_TEST_SET STREQUAL "all")
   set(consumer_src ${CMAKE_CURRENT_SOURCE_DIR}/cmake/consumer)
   set(consumer_work ${CMAKE_CURRENT_BINARY_DIR}/consumer)
   set(consumer_asan "-fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer")
@@ -55,31 +85,38 @@ if(BFA_CONSUMER_TESTS)
 endif()
 
 # --- test executables (one line per area) ---
-bfa_add_test(bfa_io_tests safetensors_test.cpp file_test.cpp)
-# file_test writes and reads PNGs through the viz library (atomic writes, FIFO refusal),
-# where it is built (BFA_VIZ).
-if(TARGET bfa::viz)
-  target_link_libraries(bfa_io_tests PRIVATE bfa::viz)
-  target_compile_definitions(bfa_io_tests PRIVATE BFA_TEST_VIZ=1)
-  bfa_add_test(bfa_viz_tests viz_test.cpp)
-  target_link_libraries(bfa_viz_tests PRIVATE bfa::viz PNG::PNG)
+if(BFA_TEST_SET STREQUAL "all")
+  bfa_add_test(bfa_io_tests safetensors_test.cpp file_test.cpp)
+  # file_test writes and reads PNGs through the viz library (atomic writes, FIFO refusal),
+  # where it is built (BFA_VIZ).
+  if(TARGET bfa::viz)
+    target_link_libraries(bfa_io_tests PRIVATE bfa::viz)
+    target_compile_definitions(bfa_io_tests PRIVATE BFA_TEST_VIZ=1)
+    bfa_add_test(bfa_viz_tests viz_test.cpp)
+    target_link_libraries(bfa_viz_tests PRIVATE bfa::viz PNG::PNG)
+  endif()
 endif()
 bfa_add_test(bfa_core_tests
   tensor_test.cpp mlp_test.cpp heads_test.cpp spatial_weighting_test.cpp selection_test.cpp
   pruner_test.cpp limits_test.cpp dispatch_test.cpp precision_test.cpp)
+# Unity translation units of up to five files (see the end of this file).
+set_target_properties(bfa_core_tests PROPERTIES UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 5)
 # The thread-safety contract. Header-only (its own instantiations), so that the tsan
 # preset builds this one file and not the library.
-add_executable(bfa_concurrency_tests concurrency_test.cpp $<TARGET_OBJECTS:bfa_kernels>)
-target_include_directories(bfa_concurrency_tests PRIVATE ${PROJECT_SOURCE_DIR}/include)
-target_link_libraries(bfa_concurrency_tests PRIVATE Eigen3::Eigen Threads::Threads GTest::gtest
-                                                    GTest::gtest_main bfa_project_options)
-target_compile_definitions(bfa_concurrency_tests PRIVATE ${BFA_ABI_DEFINITIONS})
-gtest_discover_tests(bfa_concurrency_tests DISCOVERY_MODE PRE_TEST PROPERTIES TIMEOUT 120)
+if(BFA_TEST_SET STREQUAL "all")
+  add_executable(bfa_concurrency_tests concurrency_test.cpp $<TARGET_OBJECTS:bfa_kernels>)
+  target_include_directories(bfa_concurrency_tests PRIVATE ${PROJECT_SOURCE_DIR}/include)
+  target_link_libraries(bfa_concurrency_tests PRIVATE Eigen3::Eigen Threads::Threads GTest::gtest
+                                                      GTest::gtest_main bfa_project_options)
+  target_compile_definitions(bfa_concurrency_tests PRIVATE ${BFA_ABI_DEFINITIONS})
+  gtest_discover_tests(bfa_concurrency_tests DISCOVERY_MODE PRE_TEST PROPERTIES TIMEOUT 120)
+endif()
 # The core suite again on each forced kernel set (src/kernels/, BFA_ISA); the plain run
 # above takes the best set of the machine, and a set the machine lacks skips.
-foreach(isa baseline avx2)
+foreach(isa IN LISTS bfa_forced_isas)
   gtest_discover_tests(bfa_core_tests DISCOVERY_MODE PRE_TEST TEST_PREFIX "${isa}."
-    PROPERTIES ENVIRONMENT "BFA_ISA=${isa};BFA_TEST_TMP=${CMAKE_CURRENT_BINARY_DIR}/tmp")
+    PROPERTIES ENVIRONMENT
+      "BFA_ISA=${isa};BFA_TEST_TMP=${CMAKE_CURRENT_BINARY_DIR}/tmp${bfa_test_env}")
 endforeach()
 # Its own executable: it replaces the C allocator to count allocations.
 bfa_add_test(bfa_alloc_tests alloc_test.cpp)
@@ -87,10 +124,17 @@ bfa_add_test(bfa_alloc_tests alloc_test.cpp)
 foreach(t bfa_core_tests bfa_alloc_tests)
   target_include_directories(${t} PRIVATE ${PROJECT_SOURCE_DIR}/src/kernels)
 endforeach()
-foreach(isa baseline avx2)
+foreach(isa IN LISTS bfa_forced_isas)
   gtest_discover_tests(bfa_alloc_tests DISCOVERY_MODE PRE_TEST TEST_PREFIX "${isa}."
-    PROPERTIES ENVIRONMENT "BFA_ISA=${isa}")
+    PROPERTIES ENVIRONMENT "BFA_ISA=${isa}${bfa_test_env}")
 endforeach()
+if(bfa_qemu_aarch64)
+  gtest_discover_tests(bfa_core_tests DISCOVERY_MODE PRE_TEST TEST_PREFIX "nodotprod."
+    PROPERTIES ENVIRONMENT
+      "QEMU_CPU=cortex-a72;BFA_TEST_EXPECT_DOTPROD=0;BFA_TEST_TMP=${CMAKE_CURRENT_BINARY_DIR}/tmp")
+  gtest_discover_tests(bfa_alloc_tests DISCOVERY_MODE PRE_TEST TEST_PREFIX "nodotprod."
+    PROPERTIES ENVIRONMENT "QEMU_CPU=cortex-a72;BFA_TEST_EXPECT_DOTPROD=0")
+endif()
 # The AVX-512 kernels run on any x86-64 CPU with AVX2 + FMA, emulated (SIMDe builds their
 # _mm512 operations from AVX2: cmake/BfaEmulatedKernels.cmake, src/kernels/kernel_isa.hpp),
 # for their bits and kept indices. The emulated tables go into the core and allocation
@@ -126,7 +170,7 @@ if(TARGET bfa_kernels_avx512emu)
                            FEATURES AVX512_VNNI AVX512_BF16)
   target_sources(bfa_core_tests PRIVATE emulation_test.cpp
                                         $<TARGET_OBJECTS:bfa_intrinsics_avx512emu>)
-else()
+elseif(CMAKE_SYSTEM_PROCESSOR MATCHES "^(x86_64|AMD64|amd64)$")
   message(STATUS "bfa: the emulated AVX-512 kernel tests are skipped (SIMDe, Debian "
                  "libsimde-dev, not found, BFA_EMULATED_TESTS off, or not x86-64 GCC/Clang)")
   add_test(NAME avx512emu.skipped
@@ -140,6 +184,24 @@ if(CMAKE_NM)
   add_test(NAME kernels.objects_are_isolated
            COMMAND ${CMAKE_COMMAND} -DNM=${CMAKE_NM} "-DOBJECTS=${bfa_kernel_objects_checked}"
                    -P ${CMAKE_CURRENT_SOURCE_DIR}/cmake/check_kernel_objects.cmake)
+endif()
+if(NOT BFA_TEST_SET STREQUAL "all")
+  # The CLI where the full suite does not run (the cross build): it starts, runs the demo's
+  # whole pipeline on a tiny scene, and says what it cannot draw without the pictures.
+  if(TARGET bfa_cli)
+    add_test(NAME cli.smoke.version COMMAND bfa_cli --version)
+    add_test(NAME cli.smoke.demo
+             COMMAND bfa_cli demo --frames 8 --train-episodes 1 --heldout-episodes 1 --epochs 0
+                     --dim 8 --output ${CMAKE_CURRENT_BINARY_DIR}/tmp/cli_smoke_demo)
+    set_tests_properties(cli.smoke.version PROPERTIES PASS_REGULAR_EXPRESSION "^[0-9]+\\.[0-9]+")
+    set_tests_properties(cli.smoke.demo PROPERTIES PASS_REGULAR_EXPRESSION "Held-out quality at K=")
+    if(NOT TARGET bfa::viz)
+      add_test(NAME cli.smoke.no_pictures COMMAND bfa_cli viz overlay --output x.png)
+      set_tests_properties(cli.smoke.no_pictures PROPERTIES
+        PASS_REGULAR_EXPRESSION "bfa viz: this bfa was built without the pictures")
+    endif()
+  endif()
+  return()
 endif()
 bfa_add_test(bfa_annotate_tests annotate_test.cpp)
 bfa_add_test(bfa_train_tests train_test.cpp)
@@ -202,7 +264,7 @@ bfa_add_test(bfa_strategy_tests strategies_test.cpp synthetic_test.cpp)
 # The executables of several files compile as unity translation units of up to five
 # files: each file spends most of its compile time on the same headers (gtest, Eigen,
 # bfa), and CI has two cores. Test files keep their helpers' names distinct for this.
-set_target_properties(bfa_core_tests bfa_io_tests bfa_strategy_tests PROPERTIES
+set_target_properties(bfa_io_tests bfa_strategy_tests PROPERTIES
   UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 5)
 if(TARGET bfa_native_tests)
   set_target_properties(bfa_native_tests PROPERTIES UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 5)
