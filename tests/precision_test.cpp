@@ -183,6 +183,43 @@ TEST(Precision, Int8ZeroRowsAndPeaks) {
   EXPECT_EQ(y[3], 4.0f + (float(sum) * (3.0f / 64.0f)) * (1.0f / 63.0f));
 }
 
+// NaN activations (detail/quant.hpp): ignored by the row's max, quantised to −63. The
+// vector kernels keep several running maxima, one per lane; a max that let a NaN into its
+// lane would lose the larger values that lane saw before it or sees after it, so the rows
+// put a NaN and the row's largest value in the same lane of every kernel's layout (16 and
+// 32 floats apart), either one first, at lengths with and without vector tails. Every set.
+TEST(Precision, Int8QuantisationIgnoresNaNInTheMaxOnEverySet) {
+  std::mt19937_64 rng(23);
+  for (const testing::KernelSet& set : testing::kernel_sets()) {
+    SCOPED_TRACE(set.name);
+    testing::ForcedSet forced(set);
+    const auto& k = detail::quant_kernels();
+    for (KIndex cols : {KIndex(1), KIndex(5), KIndex(17), KIndex(33), KIndex(64), KIndex(100)})
+      for (int trial = 0; trial < 6; ++trial) {
+        std::vector<float> x = random_floats(rng, std::size_t(cols), -1, 1);
+        // In the first 16 columns, so that both lie in the kernels' vector bodies.
+        const std::size_t first = std::size_t(rng() % std::uint64_t(std::min<KIndex>(cols, 16)));
+        const std::size_t later = first + (trial % 2 ? 16 : 32);
+        const float peak = trial % 3 ? 5.0f : -5.0f;
+        x[first] = trial < 2 ? std::nanf("") : peak;
+        if (later < x.size()) x[later] = trial < 2 ? peak : std::nanf("");
+        if (trial == 5) x.assign(x.size(), std::nanf(""));  // all NaN: scale 0
+        const KIndex padded = (cols + 7) / 8 * 8;
+        std::vector<std::uint8_t> a(static_cast<std::size_t>(padded));
+        float scale = -1;
+        k.quantize_rows(x.data(), cols, 1, cols, padded, a.data(), &scale);
+        std::vector<float> finite = x;
+        for (float& v : finite)
+          if (std::isnan(v)) v = 0;
+        float want_scale = 0;
+        const std::vector<int> q = quantize_oracle(finite.data(), cols, 63, &want_scale);
+        ASSERT_EQ(scale, want_scale) << "cols " << cols << ", trial " << trial;
+        for (std::size_t c = 0; c < x.size(); ++c)
+          ASSERT_EQ(int(a[c]), std::isnan(x[c]) ? 64 - 63 : 64 + q[c]) << "column " << c;
+      }
+  }
+}
+
 // detail/quant.hpp's bound, reached: rows of +1 (u = 127) against channels of +1 and −1
 // (q_w = ±64) put 4·127·64 = 32512 into every int16 lane of the AVX2 kernel, and rows of
 // −1 (u = 1) and mixed signs the other corners. A lane that saturated (as 8-bit
