@@ -56,10 +56,10 @@ if(BFA_USE_VIZ)
   message(STATUS "bfa: pictures on (bfa::viz; libpng and Cairo; BFA_VIZ=${BFA_VIZ})")
 elseif(BFA_VIZ STREQUAL "AUTO")
   message(STATUS "bfa: pictures off: libpng or Cairo not found (Debian: libpng-dev "
-                 "libcairo2-dev); bfa::viz, `bfa viz` and bfa.viz are not built")
+                 "libcairo2-dev); no bfa::viz, and `bfa viz` and bfa.viz say so")
 else()
-  message(STATUS "bfa: pictures off (BFA_VIZ=${BFA_VIZ}); bfa::viz, `bfa viz` and bfa.viz "
-                 "are not built")
+  message(STATUS "bfa: pictures off (BFA_VIZ=${BFA_VIZ}); no bfa::viz, and `bfa viz` and "
+                 "bfa.viz say so")
 endif()
 
 # BFA_USE_BLAS: whether the head GEMMs go to OpenBLAS (BFA_WITH_BLAS AUTO, ON or OFF).

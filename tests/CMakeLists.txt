@@ -64,7 +64,7 @@ if(BFA_CONSUMER_TESTS AND BFA_TEST_SET STREQUAL "all")
            COMMAND ${CMAKE_COMMAND} -DMODE=subdirectory -DSOURCE=${consumer_src}
                    -DWORK=${consumer_work}/subdirectory -DBFA_SOURCE_DIR=${PROJECT_SOURCE_DIR}
                    "-DFLAGS=${consumer_asan}" "-DLIB_FLAGS=${consumer_native}"
-                   -DVIZ=${BFA_VIZ} -DEXPECT_VIZ=${BFA_USE_VIZ}
+                   -DVIZ=${BFA_USE_VIZ} -DEXPECT_VIZ=${BFA_USE_VIZ}
                    -P ${CMAKE_CURRENT_SOURCE_DIR}/cmake/run_consumer.cmake)
   add_test(NAME consumer.install
            COMMAND ${CMAKE_COMMAND} --install ${PROJECT_BINARY_DIR} --prefix ${consumer_work}/prefix)
@@ -198,7 +198,7 @@ if(NOT BFA_TEST_SET STREQUAL "all")
     if(NOT TARGET bfa::viz)
       add_test(NAME cli.smoke.no_pictures COMMAND bfa_cli viz overlay --output x.png)
       set_tests_properties(cli.smoke.no_pictures PROPERTIES
-        PASS_REGULAR_EXPRESSION "bfa viz: this bfa was built without the pictures")
+        PASS_REGULAR_EXPRESSION "bfa: viz: this bfa was built without the pictures")
     endif()
   endif()
   return()

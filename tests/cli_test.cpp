@@ -250,7 +250,7 @@ TEST(Cli, PictureCommandsSayThisBuildHasNoPictures) {
     const CliRun r = bfa_cli(args);
     EXPECT_EQ(r.status, 1) << "bfa " << args << "\n" << r.err;
     EXPECT_TRUE(r.out.empty()) << r.out;
-    EXPECT_NE(r.err.find("bfa viz: this bfa was built without the pictures"), std::string::npos)
+    EXPECT_NE(r.err.find("bfa: viz: this bfa was built without the pictures"), std::string::npos)
         << r.err;
     EXPECT_NE(r.err.find("libpng"), std::string::npos) << r.err;
     EXPECT_EQ(r.err.find('\n'), r.err.size() - 1) << r.err;
@@ -334,44 +334,46 @@ TEST(Cli, NumericOptionsRefuseEmptyNonFiniteAndOutOfRangeValuesWithExitTwo) {
   const std::string train = "train --features f --labels l --output o";
   const std::string demo = "demo --output " + tmp("demo_limits");
   const std::vector<std::string> bad = {
-      prune + " --beta ''",
-      prune + " --eps ''",
-      prune + " --beta nan",
-      prune + " --eps inf",
-      prune + " --eps -0.5",
-      prune + " --eps 0",
-      prune + " --beta 1e999",
-      prune + " --beta 0.5x",
-      prune + " --beta ' 0.5'",
-      prune + " --alpha 0.1,nan",
-      prune + " --alpha 1.5",
-      prune + " --alpha ''",
-      prune + " --seed 18446744073709551616",
-      prune + " --seed -1",
-      prune + " --seed ''",
-      prune + " --seed 1.5",
-      prune + " --precision int8 --rescore-fraction nan",
-      prune + " --precision int8 --rescore-fraction -0.1",
-      train + " --heldout-fraction nan",
-      train + " --heldout-fraction ''",
-      train + " --lr ''",
-      train + " --lr inf",
-      train + " --lr -1",
-      train + " --epochs ''",
-      train + " --epochs 99999999999999999999",
-      train + " --epochs 100001",
-      train + " --batch 100000",
-      train + " --seed 99999999999999999999",
-      train + " --hidden 100000",
-      demo + " --dim ''",
-      demo + " --dim 1000000000",
-      demo + " --noise nan",
-      demo + " --frames 3",
-      demo + " --frames 1000000",
-      demo + " --epochs -1",
-      demo + " --train-episodes 1000 --frames 10000",
-      "annotate --boxes b --grid 4x4 --output o --views ''",
-      "viz heatmap --weights w --tokens t --output o.png --cell ''",
+    prune + " --beta ''",
+    prune + " --eps ''",
+    prune + " --beta nan",
+    prune + " --eps inf",
+    prune + " --eps -0.5",
+    prune + " --eps 0",
+    prune + " --beta 1e999",
+    prune + " --beta 0.5x",
+    prune + " --beta ' 0.5'",
+    prune + " --alpha 0.1,nan",
+    prune + " --alpha 1.5",
+    prune + " --alpha ''",
+    prune + " --seed 18446744073709551616",
+    prune + " --seed -1",
+    prune + " --seed ''",
+    prune + " --seed 1.5",
+    prune + " --precision int8 --rescore-fraction nan",
+    prune + " --precision int8 --rescore-fraction -0.1",
+    train + " --heldout-fraction nan",
+    train + " --heldout-fraction ''",
+    train + " --lr ''",
+    train + " --lr inf",
+    train + " --lr -1",
+    train + " --epochs ''",
+    train + " --epochs 99999999999999999999",
+    train + " --epochs 100001",
+    train + " --batch 100000",
+    train + " --seed 99999999999999999999",
+    train + " --hidden 100000",
+    demo + " --dim ''",
+    demo + " --dim 1000000000",
+    demo + " --noise nan",
+    demo + " --frames 3",
+    demo + " --frames 1000000",
+    demo + " --epochs -1",
+    demo + " --train-episodes 1000 --frames 10000",
+    "annotate --boxes b --grid 4x4 --output o --views ''",
+#if BFA_TEST_VIZ
+    "viz heatmap --weights w --tokens t --output o.png --cell ''",
+#endif
   };
   for (const std::string& args : bad) {
     const CliRun r = bfa_cli(args);

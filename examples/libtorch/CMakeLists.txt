@@ -6,6 +6,11 @@ if(NOT Torch_FOUND)
   message(STATUS "bfa: LibTorch not found (libtorch-dev); examples/libtorch is skipped")
   return()
 endif()
+if(NOT TARGET PkgConfig::BFA_CAIRO)  # found with the pictures' libraries (BFA_VIZ)
+  message(STATUS "bfa: Cairo not found (libcairo2-dev); examples/libtorch, which draws its "
+                 "prune-ratio curve, is skipped")
+  return()
+endif()
 set(BFA_LIBTORCH_PYTHON "/usr/bin/python3" CACHE FILEPATH
     "Python with torch (Debian python3-torch) for the LibTorch example's check")
 

@@ -11,6 +11,7 @@
 
 #include "bfa/limits.hpp"
 #include "bfa/selection.hpp"
+#include "no_pictures.hpp"
 
 namespace bfa::io {
 class SafetensorsWriter;
@@ -146,11 +147,6 @@ void add_annotate(CLI::App& root);
 void add_train(CLI::App& root);
 /// `bfa viz heatmap|overlay|select|timeline`: PNG pictures (viz_cmd.cpp).
 void add_viz(CLI::App& root);
-/// What `bfa viz` says, and `bfa demo` instead of its pictures, in a build without them
-/// (BFA_WITH_VIZ 0: BFA_VIZ=OFF, or libpng and Cairo not found when it was configured).
-inline constexpr const char* kNoPictures =
-    "this bfa was built without the pictures (libpng and Cairo were not found when it was "
-    "configured, or BFA_VIZ=OFF); install libpng-dev and libcairo2-dev and configure again";
 void add_demo(CLI::App& root);
 /// `bfa eval`: a selection or a strategy scored against a labels file (eval.cpp).
 void add_eval(CLI::App& root);

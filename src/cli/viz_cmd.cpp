@@ -437,7 +437,7 @@ void add_viz(CLI::App& root) {
                  kNoPictures + ").");
   // Whatever follows (a picture command and its options) is taken, and refused as a whole.
   viz->allow_extras();
-  viz->callback([] { throw std::runtime_error(std::string("bfa viz: ") + kNoPictures); });
+  viz->callback([] { throw std::runtime_error(std::string("viz: ") + kNoPictures); });
 }
 
 }  // namespace bfa::cli

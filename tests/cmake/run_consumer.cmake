@@ -1,7 +1,8 @@
 # ctest driver of one consumer build: configure, build and run tests/cmake/consumer.
 # -DMODE=package|subdirectory -DSOURCE=... -DWORK=... [-DPREFIX=...] [-DBFA_SOURCE_DIR=...]
 # [-DFLAGS=<program flags>] [-DLIB_FLAGS=<library flags, subdirectory mode>]
-# [-DVIZ=<the parent's BFA_VIZ, subdirectory mode>] [-DEXPECT_VIZ=<whether bfa::viz is there>]
+# [-DVIZ=<BFA_VIZ of the bfa added, subdirectory mode: ON or OFF as the build under test>]
+# [-DEXPECT_VIZ=<whether bfa::viz is there>]
 file(REMOVE_RECURSE ${WORK})
 # Debug with line tables only (-g1): enough for a sanitizer report, cheaper to build.
 set(args -S ${SOURCE} -B ${WORK} -DBFA_CONSUMER_MODE=${MODE} -DCMAKE_BUILD_TYPE=Debug
