@@ -32,7 +32,14 @@ set_target_properties(bfa_python PROPERTIES
   LIBRARY_OUTPUT_DIRECTORY ${package_dir})
 target_include_directories(bfa_python PRIVATE
   ${CMAKE_CURRENT_SOURCE_DIR} ${PROJECT_SOURCE_DIR}/src/cli ${BFA_DLPACK_INCLUDE_DIR})
-target_link_libraries(bfa_python PRIVATE bfa_episode_files bfa::bfa bfa::viz CLI11::CLI11 nlohmann_json::nlohmann_json)
+target_link_libraries(bfa_python PRIVATE bfa_episode_files bfa::bfa CLI11::CLI11 nlohmann_json::nlohmann_json)
+# bfa.viz where the pictures are built (BFA_VIZ); otherwise the submodule says why not.
+if(TARGET bfa::viz)
+  target_link_libraries(bfa_python PRIVATE bfa::viz)
+  target_compile_definitions(bfa_python PRIVATE BFA_WITH_VIZ=1)
+else()
+  target_compile_definitions(bfa_python PRIVATE BFA_WITH_VIZ=0)
+endif()
 target_compile_options(bfa_python PRIVATE $<$<CXX_COMPILER_ID:GNU,Clang>:-Wall -Wextra>)
 
 # The pure-Python files, linked next to the extension (edits show without a rebuild; a new

@@ -12,7 +12,11 @@
 #include "bfa/annotate.hpp"
 #include "bfa/io/safetensors.hpp"
 #include "bfa/strategies.hpp"
+#if BFA_WITH_VIZ  // the pictures, where this build has them (BFA_VIZ)
 #include "bfa/viz.hpp"
+#else
+#include "no_pictures.hpp"
+#endif
 #include "episode_files.hpp"
 #include "module.hpp"
 
@@ -136,6 +140,7 @@ class PyStrategy {
 };
 
 // ---- pictures
+#if BFA_WITH_VIZ
 
 viz::Image image_from_array(const py::handle& obj) {
   const ArrayView a = view_array(obj, "pixels");
@@ -158,6 +163,7 @@ std::vector<viz::Image> to_images(const py::iterable& images) {
     out.push_back(py::isinstance<viz::Image>(im) ? im.cast<viz::Image>() : image_from_array(im));
   return out;
 }
+#endif  // BFA_WITH_VIZ
 
 // ---- episode files
 
@@ -677,6 +683,15 @@ tensors: the names; metadata: dict; tensor(name): float64 numpy copy; indices(na
       .def("write", &io::SafetensorsWriter::write, py::arg("path"));
 
   // ================================================================ pictures (bfa.viz)
+#if !BFA_WITH_VIZ
+  // A build without the pictures: bfa.viz is there, and every name asked of it says why
+  // it is not.
+  py::module_ none =
+      m.def_submodule("viz", (std::string("The pictures of bfa: ") + cli::kNoPictures).c_str());
+  none.def("__getattr__", [](const std::string& name) -> py::object {
+    throw py::attribute_error("bfa.viz." + name + ": " + cli::kNoPictures);
+  });
+#else
   py::module_ v =
       m.def_submodule("viz", "The pictures of bfa (viz.hpp): heatmaps, overlays, timelines, PNG.");
   py::class_<viz::Rgb>(v, "Rgb", "An RGB colour; a tuple (r, g, b) converts implicitly.")
@@ -925,6 +940,7 @@ tensors: the names; metadata: dict; tensor(name): float64 numpy copy; indices(na
       },
       py::arg("scores"), py::arg("options") = viz::TimelineOptions(),
       "S_inter over an episode's frames, scores [F, V], one line per camera.");
+#endif  // BFA_WITH_VIZ
 }
 
 }  // namespace bfa::python

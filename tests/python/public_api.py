@@ -100,13 +100,24 @@ def _class_lines(prefix, cls):
     return out
 
 
+def pictures():
+    """Whether this bfa has the pictures (bfa.viz's names; BFA_VIZ)."""
+    import bfa
+
+    return hasattr(bfa.viz, "Image")
+
+
 def listing():
     import bfa
     import bfa.viz
     import bfa.torch
 
     lines = [f"bfa.__version__ present={hasattr(bfa, '__version__')}"]
-    for mod, prefix in ((bfa, "bfa"), (bfa.viz, "bfa.viz"), (bfa.torch, "bfa.torch")):
+    # A build without the pictures (BFA_VIZ) lists no bfa.viz names (test_public_api.py).
+    modules = [(bfa, "bfa"), (bfa.viz, "bfa.viz"), (bfa.torch, "bfa.torch")]
+    if not pictures():
+        modules = [m for m in modules if m[1] != "bfa.viz"]
+    for mod, prefix in modules:
         # A module's `__all__` is its public list where it has one (bfa.torch); otherwise
         # every name without a leading underscore (the compiled module's).
         names = getattr(mod, "__all__", None) or [n for n in dir(mod) if not n.startswith("_")]

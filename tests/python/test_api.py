@@ -10,6 +10,8 @@ import bfa
 
 GRIDS = [(2, 3), (3, 3), (1, 4)]
 N, V, D = 19, 3, 5
+# A build without libpng and Cairo (BFA_VIZ) has a bfa.viz that says so for every name.
+PICTURES = hasattr(bfa.viz, "Image")
 
 
 def _np_forward(t, x, prefix, act):
@@ -236,6 +238,7 @@ def test_annotate_an_episode():
     np.testing.assert_array_equal(eps[0].patch, [[1, 0, 0, 0], [0, 0, 0, 1]])
 
 
+@pytest.mark.skipif(not PICTURES, reason="this bfa was built without the pictures (BFA_VIZ)")
 def test_pictures():
     layout = bfa.ViewLayout(GRIDS)
     o = bfa.viz.HeatmapOptions()
@@ -271,3 +274,12 @@ def test_pictures():
         bfa.viz.decode_png(b"not a png")
     with pytest.raises(ValueError):
         bfa.viz.Image(np.zeros((4, 4), np.uint8))
+
+
+@pytest.mark.skipif(PICTURES, reason="this bfa has the pictures")
+def test_no_pictures_says_why():
+    for name in ("Image", "render_heatmap", "write_png"):
+        with pytest.raises(AttributeError, match="built without the pictures.*libpng"):
+            getattr(bfa.viz, name)
+    import bfa.viz as v  # the submodule is there all the same
+    assert "built without the pictures" in v.__doc__

@@ -143,8 +143,11 @@ def test_malformed_files_raise_naming_the_path():
 
 def test_unreadable_files_raise_oserror(tmp_path):
     missing = str(tmp_path / "missing.safetensors")
-    for reader in [bfa.Heads.load, bfa.load_tokens, bfa.load_scores, bfa.load_labels,
-                   bfa.FeaturesFile.open, bfa.load_boxes, bfa.load_phase_intervals, bfa.viz.read_png]:
+    readers = [bfa.Heads.load, bfa.load_tokens, bfa.load_scores, bfa.load_labels,
+               bfa.FeaturesFile.open, bfa.load_boxes, bfa.load_phase_intervals]
+    if hasattr(bfa.viz, "read_png"):  # a build with the pictures (BFA_VIZ)
+        readers.append(bfa.viz.read_png)
+    for reader in readers:
         with pytest.raises(OSError) as e:
             reader(missing)
         assert "missing.safetensors" in str(e.value)
