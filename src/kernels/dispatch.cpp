@@ -114,7 +114,7 @@ Isa detected_isa() noexcept {
   if (__builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma")) return Isa::avx2;
 #elif BFA_AARCH64_KERNELS
   // Advanced SIMD is part of every AArch64 CPU; Linux reports it (HWCAP_ASIMD) all the
-  // same, and a kernel that hid it would have its reason.
+  // same, and the baseline set runs where an operating system does not.
 #if defined(__linux__) && defined(HWCAP_ASIMD)
   if ((getauxval(AT_HWCAP) & HWCAP_ASIMD) == 0) return Isa::baseline;
 #endif
