@@ -19,6 +19,7 @@
 #include <random>
 #include <sstream>
 #include <string>
+#include <type_traits>
 #include <vector>
 
 #include "bfa/heads.hpp"
@@ -735,15 +736,22 @@ TEST(Dispatch, TiedScoresKeepTheSameIndicesOnEverySet) {
 // same everywhere. BFA_RECORD_ANSWERS=FILE writes the file instead (after a deliberate
 // change of the contract, from the baseline set on x86-64).
 
-std::uint64_t fnv1a(const void* data, std::size_t bytes, std::uint64_t h = 0xcbf29ce484222325ull) {
-  const unsigned char* p = static_cast<const unsigned char*>(data);
-  for (std::size_t i = 0; i < bytes; ++i) h = (h ^ p[i]) * 0x100000001b3ull;
-  return h;
-}
+// FNV-1a over the values' bits, least significant byte first (the same on either byte
+// order).
 template <class T>
 std::string hash_of(const std::vector<T>& v) {
+  using U = std::conditional_t<sizeof(T) == 8, std::uint64_t,
+                               std::conditional_t<sizeof(T) == 4, std::uint32_t, std::uint8_t>>;
+  static_assert(sizeof(U) == sizeof(T));
+  std::uint64_t h = 0xcbf29ce484222325ull;
+  for (const T& x : v) {
+    U u;
+    std::memcpy(&u, &x, sizeof u);
+    for (std::size_t b = 0; b < sizeof u; ++b)
+      h = (h ^ ((std::uint64_t(u) >> (8 * b)) & 0xff)) * 0x100000001b3ull;
+  }
   std::ostringstream o;
-  o << std::hex << fnv1a(v.data(), v.size() * sizeof(T));
+  o << std::hex << h;
   return o.str();
 }
 template <class T>
