@@ -23,6 +23,10 @@ option(BFA_NATIVE "Compile bfa and what links it with -O3 -march=native (opt-in)
 set(BFA_WITH_BLAS AUTO CACHE STRING
     "Head GEMMs through OpenBLAS: AUTO (when found), ON (required), OFF (Eigen's kernel)")
 set_property(CACHE BFA_WITH_BLAS PROPERTY STRINGS AUTO ON OFF)
+# The pictures (bfa::viz) need libpng and Cairo; nothing else in bfa does.
+set(BFA_VIZ AUTO CACHE STRING
+    "The pictures (bfa::viz, bfa viz, bfa.viz): AUTO (when libpng and Cairo are found), ON (required), OFF")
+set_property(CACHE BFA_VIZ PROPERTY STRINGS AUTO ON OFF)
 option(BFA_BUILD_FUZZ "Build the libFuzzer harnesses (needs clang)" OFF)
 option(BFA_PYTHON "Build the Python module (pybind11, for /usr/bin/python3)" OFF)
 option(BFA_LIBTORCH "Build the LibTorch runtime example and its end-to-end benchmark" OFF)
@@ -81,6 +85,8 @@ target_include_directories(bfa PUBLIC
 target_link_libraries(bfa
   PUBLIC Eigen3::Eigen Threads::Threads
   PRIVATE nlohmann_json::nlohmann_json)
+# No fused multiply-add but where the code asks for one (see bfa_project_options below).
+target_compile_options(bfa PRIVATE $<$<CXX_COMPILER_ID:GNU,Clang>:-ffp-contract=off>)
 set_target_properties(bfa PROPERTIES
   VERSION ${PROJECT_VERSION}
   SOVERSION ${PROJECT_VERSION_MAJOR}
@@ -92,25 +98,33 @@ if(BFA_USE_BLAS)
 endif()
 
 # The pictures (include/bfa/viz.hpp): a library of their own, so that only its users need
-# Cairo and libpng; bfa::bfa and its headers do not.
-add_library(bfa_viz
-  src/viz/image.cpp
-  src/viz/canvas.cpp
-  src/viz/selection_figures.cpp
-  src/viz/timeline.cpp)
-add_library(bfa::viz ALIAS bfa_viz)
-target_link_libraries(bfa_viz PUBLIC bfa PRIVATE PNG::PNG PkgConfig::BFA_CAIRO)
-set_target_properties(bfa_viz PROPERTIES
-  VERSION ${PROJECT_VERSION}
-  SOVERSION ${PROJECT_VERSION_MAJOR}
-  POSITION_INDEPENDENT_CODE ON
-  EXPORT_NAME viz)
+# Cairo and libpng; bfa::bfa and its headers do not. Built where BFA_VIZ finds them
+# (cmake/BfaDependencies.cmake); the CLI and the Python module then draw pictures
+# (BFA_WITH_VIZ=1), and say that they cannot otherwise.
+if(BFA_USE_VIZ)
+  add_library(bfa_viz
+    src/viz/image.cpp
+    src/viz/canvas.cpp
+    src/viz/selection_figures.cpp
+    src/viz/timeline.cpp)
+  add_library(bfa::viz ALIAS bfa_viz)
+  target_link_libraries(bfa_viz PUBLIC bfa PRIVATE PNG::PNG PkgConfig::BFA_CAIRO)
+  set_target_properties(bfa_viz PROPERTIES
+    VERSION ${PROJECT_VERSION}
+    SOVERSION ${PROJECT_VERSION_MAJOR}
+    POSITION_INDEPENDENT_CODE ON
+    EXPORT_NAME viz)
+endif()
 
 # Flags for bfa's own executables (tests, CLI, benchmarks): warnings, and optionally
 # native code generation. Never applied to the library users link.
+# -ffp-contract=off: GCC fuses a·b + c into one multiply-add in C++ wherever the target has
+# one (every AArch64 CPU; x86-64 only with -mfma), so the tests' oracles, written as
+# separately rounded sums, would be other sums there; bfa's own code is compiled unfused
+# on every architecture (the library too, above), and fuses only where it says so.
 add_library(bfa_project_options INTERFACE)
 target_compile_options(bfa_project_options INTERFACE
-  $<$<CXX_COMPILER_ID:GNU,Clang>:-Wall -Wextra -Wpedantic>)
+  $<$<CXX_COMPILER_ID:GNU,Clang>:-Wall -Wextra -Wpedantic -ffp-contract=off>)
 if(BFA_NATIVE)
   # Eigen's alignment follows the instruction set (64 bytes with AVX-512), so the library
   # and everything that links it must be compiled alike: the flags are PUBLIC on bfa.

@@ -5,6 +5,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <cstdlib>
 #include <cstring>
 #include <limits>
 #include <random>
@@ -182,6 +183,43 @@ TEST(Precision, Int8ZeroRowsAndPeaks) {
   EXPECT_EQ(y[3], 4.0f + (float(sum) * (3.0f / 64.0f)) * (1.0f / 63.0f));
 }
 
+// NaN activations (detail/quant.hpp): ignored by the row's max, quantised to −63. The
+// vector kernels keep several running maxima, one per lane; a max that let a NaN into its
+// lane would lose the larger values that lane saw before it or sees after it, so the rows
+// put a NaN and the row's largest value in the same lane of every kernel's layout (16 and
+// 32 floats apart), either one first, at lengths with and without vector tails. Every set.
+TEST(Precision, Int8QuantisationIgnoresNaNInTheMaxOnEverySet) {
+  std::mt19937_64 rng(23);
+  for (const testing::KernelSet& set : testing::kernel_sets()) {
+    SCOPED_TRACE(set.name);
+    testing::ForcedSet forced(set);
+    const auto& k = detail::quant_kernels();
+    for (KIndex cols : {KIndex(1), KIndex(5), KIndex(17), KIndex(33), KIndex(64), KIndex(100)})
+      for (int trial = 0; trial < 6; ++trial) {
+        std::vector<float> x = random_floats(rng, std::size_t(cols), -1, 1);
+        // In the first 16 columns, so that both lie in the kernels' vector bodies.
+        const std::size_t first = std::size_t(rng() % std::uint64_t(std::min<KIndex>(cols, 16)));
+        const std::size_t later = first + (trial % 2 ? 16 : 32);
+        const float peak = trial % 3 ? 5.0f : -5.0f;
+        x[first] = trial < 2 ? std::nanf("") : peak;
+        if (later < x.size()) x[later] = trial < 2 ? peak : std::nanf("");
+        if (trial == 5) x.assign(x.size(), std::nanf(""));  // all NaN: scale 0
+        const KIndex padded = (cols + 7) / 8 * 8;
+        std::vector<std::uint8_t> a(static_cast<std::size_t>(padded));
+        float scale = -1;
+        k.quantize_rows(x.data(), cols, 1, cols, padded, a.data(), &scale);
+        std::vector<float> finite = x;
+        for (float& v : finite)
+          if (std::isnan(v)) v = 0;
+        float want_scale = 0;
+        const std::vector<int> q = quantize_oracle(finite.data(), cols, 63, &want_scale);
+        ASSERT_EQ(scale, want_scale) << "cols " << cols << ", trial " << trial;
+        for (std::size_t c = 0; c < x.size(); ++c)
+          ASSERT_EQ(int(a[c]), std::isnan(x[c]) ? 64 - 63 : 64 + q[c]) << "column " << c;
+      }
+  }
+}
+
 // detail/quant.hpp's bound, reached: rows of +1 (u = 127) against channels of +1 and −1
 // (q_w = ±64) put 4·127·64 = 32512 into every int16 lane of the AVX2 kernel, and rows of
 // −1 (u = 1) and mixed signs the other corners. A lane that saturated (as 8-bit
@@ -288,7 +326,8 @@ TEST(Precision, Int8GemmAgreesWithTheOracleBitForBit) {
   }
 }
 
-// --- The AVX-512 VNNI and BF16 kernels (src/kernels/qgemm_avx512x.inc) ---
+// --- The extension kernels: AVX-512 VNNI and BF16 (src/kernels/qgemm_avx512x.inc), AArch64
+// sdot (src/kernels/qgemm_kernels_neondot.cpp) ---
 // round_bf16 of one value (the rounding the tests above check against the definition;
 // it also overflows to infinity above the largest bf16's half step).
 float round_bf16_of(float x) {
@@ -298,12 +337,13 @@ float round_bf16_of(float x) {
 }
 
 // The builds of these kernels this binary can run: the CPU's own, where it has the
-// instructions (laid over the active set's table), and the emulated build
-// (tests/emulated/qgemm_kernels_avx512xemu.cpp, SIMDe over AVX2: the avx512xemu set of
-// isa_environment.hpp), where SIMDe was found and the CPU has AVX2.
+// instructions (laid over the active set's table; sdot over the NEON set's), and the
+// emulated build (tests/emulated/qgemm_kernels_avx512xemu.cpp, SIMDe over AVX2: the
+// avx512xemu set of isa_environment.hpp), where SIMDe was found and the CPU has AVX2.
 struct ExtensionTable {
   const char* name;
   detail::QuantKernels table;
+  const char* instruction;  ///< what its kernel's name says it runs
 };
 
 const testing::KernelSet* emulated_extended_set() {
@@ -315,10 +355,16 @@ const testing::KernelSet* emulated_extended_set() {
 
 std::vector<ExtensionTable> extension_tables(bool int8) {
   std::vector<ExtensionTable> out;
+  const char* x86 = int8 ? "vpdpbusd" : "vdpbf16ps";
   if (const detail::QuantKernels* native =
           int8 ? detail::vnni_int8_kernels() : detail::bf16_kernels())
-    out.push_back({"native", detail::extend_quant_kernels(detail::quant_kernels(), *native)});
-  if (const testing::KernelSet* e = emulated_extended_set()) out.push_back({"emulated", *e->quant});
+    out.push_back({"native", detail::extend_quant_kernels(detail::quant_kernels(), *native), x86});
+  if (const detail::QuantKernels* dot = int8 ? detail::dotprod_int8_kernels() : nullptr)
+    out.push_back({"sdot",
+                   detail::extend_quant_kernels(detail::plain_quant_kernels(Isa::neon), *dot),
+                   "sdot"});
+  if (const testing::KernelSet* e = emulated_extended_set())
+    out.push_back({"emulated", *e->quant, x86});
   return out;
 }
 
@@ -330,18 +376,36 @@ TEST(Precision, TheExtensionKernelsAreTested) {
     EXPECT_FALSE(extension_tables(false).empty());
   }
 #endif
-  // Where the CPU has the instructions, the AVX-512 set runs them (the library's own
-  // tables; a run on an emulated set has that set's).
+  // Where the CPU has the instructions, the AVX-512 set runs them, and the NEON set sdot
+  // (the library's own tables; a run on an emulated set has that set's).
   if (detail::used_quant_kernels() == nullptr) {
-    const bool avx512 = active_isa() == Isa::avx512;
+    const bool avx512 = active_isa() == Isa::avx512, neon = active_isa() == Isa::neon;
     EXPECT_EQ(detail::quant_kernels().int8_panel,
-              avx512 && detail::vnni_int8_kernels() != nullptr ? 16 : 8);
+              (avx512 && detail::vnni_int8_kernels() != nullptr) ||
+                      (neon && detail::dotprod_int8_kernels() != nullptr)
+                  ? 16
+                  : 8);
     EXPECT_EQ(detail::quant_kernels().gemm_bf16 != nullptr,
               avx512 && detail::bf16_kernels() != nullptr);
   }
+  // Under an emulator the tests know which CPU it emulates (tests/CMakeLists.txt): the
+  // library must have read the same from the operating system.
+  if (const char* want = std::getenv("BFA_TEST_EXPECT_DOTPROD")) {
+    EXPECT_EQ(detected_isa(), Isa::neon);
+    EXPECT_EQ(detail::dotprod_int8_kernels() != nullptr, std::strcmp(want, "1") == 0) << want;
+    if (std::strcmp(want, "1") == 0) {
+      EXPECT_FALSE(extension_tables(true).empty());
+    }
+  }
+#if defined(__aarch64__)
+  EXPECT_EQ(detail::vnni_int8_kernels(), nullptr);
+  EXPECT_EQ(detail::bf16_kernels(), nullptr);
+#else
+  EXPECT_EQ(detail::dotprod_int8_kernels(), nullptr);
+#endif
   for (const ExtensionTable& e : extension_tables(true)) {
     EXPECT_EQ(e.table.int8_panel, 16) << e.name;
-    EXPECT_NE(std::string(e.table.int8_kernel).find("vpdpbusd"), std::string::npos) << e.name;
+    EXPECT_NE(std::string(e.table.int8_kernel).find(e.instruction), std::string::npos) << e.name;
   }
   for (const ExtensionTable& e : extension_tables(false)) {
     ASSERT_NE(e.table.gemm_bf16, nullptr) << e.name;
@@ -369,15 +433,15 @@ std::vector<float> int8_product(const detail::QuantKernels& k, const std::vector
   return y;
 }
 
-// The VNNI kernel's sums are exact int32 like every set's: its y must be the bits of every
-// plain set this CPU runs (the baseline's plain integer code and the AVX2 `vpmaddubsw`
-// kernel), on random shapes with every tail (rows past the 6-row and 96-row blocks,
-// channels past the 64-channel block, depths past the 256-input block) and at the extreme
-// lanes (every sum at ±depth·63·64).
-TEST(Precision, VnniInt8KernelGivesTheBitsOfEveryOtherSet) {
+// The VNNI and sdot kernels' sums are exact int32 like every set's: their y must be the
+// bits of every plain set this CPU runs (the baseline's plain integer code, the AVX2
+// `vpmaddubsw` kernel, NEON's widening multiplies), on random shapes with every tail (rows
+// past the 4-, 6- and 96-row blocks, channels past the 16- and 64-channel blocks, depths
+// past the 256-input block) and at the extreme lanes (every sum at ±depth·63·64).
+TEST(Precision, Int8ExtensionKernelsGiveTheBitsOfEveryPlainSet) {
   std::mt19937_64 rng(17);
   std::vector<Isa> plain;
-  for (Isa isa : {Isa::baseline, Isa::avx2, Isa::avx512})
+  for (Isa isa : testing::kAllIsas)
     if (isa_supported(isa)) plain.push_back(isa);
   const auto tables = extension_tables(true);
   for (int trial = 0; trial < 24; ++trial) {
@@ -698,7 +762,11 @@ TEST(Precision, KeptTokensStayWithinTheBoundAtPi0) {
 // faster than fp32, else the fp32 heads run, with fp32's bits; forced, it always runs.
 // ctest runs this once per kernel set, so both sides of the int8 rule are exercised.
 TEST(Precision, FallsBackToFp32WhereTheSetRunsItSlower) {
-  const bool int8_fast = active_isa() != Isa::baseline;
+  // int8 runs on the AVX2 and AVX-512 sets, and on the NEON set with the sdot kernel.
+  const detail::QuantKernels* dot = detail::dotprod_int8_kernels();
+  const bool int8_fast = active_isa() == Isa::avx2 || active_isa() == Isa::avx512 ||
+                         (active_isa() == Isa::neon && dot != nullptr &&
+                          detail::quant_kernels().gemm_int8 == dot->gemm_int8);
   EXPECT_EQ(running_head_precision(HeadPrecision::fp32), HeadPrecision::fp32);
   // bf16 runs where the table has the vdpbf16ps kernel (AVX-512 BF16 CPUs).
   EXPECT_EQ(

@@ -11,6 +11,7 @@
 
 #include "bfa/limits.hpp"
 #include "bfa/selection.hpp"
+#include "no_pictures.hpp"
 
 namespace bfa::io {
 class SafetensorsWriter;

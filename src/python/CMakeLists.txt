@@ -38,15 +38,21 @@ pybind11_add_module(bfa_python MODULE
   pruner.cpp
   selection.cpp
   strategies.cpp
-  train.cpp
-  viz.cpp)
+  train.cpp)
+# bfa.viz where the pictures are built (BFA_VIZ); otherwise a submodule that says why not.
+if(TARGET bfa::viz)
+  target_sources(bfa_python PRIVATE viz.cpp)
+  target_link_libraries(bfa_python PRIVATE bfa::viz)
+else()
+  target_sources(bfa_python PRIVATE viz_absent.cpp)
+endif()
 set_target_properties(bfa_python PROPERTIES
   OUTPUT_NAME _bfa
   LIBRARY_OUTPUT_DIRECTORY ${package_dir}
   UNITY_BUILD ON UNITY_BUILD_BATCH_SIZE 6)
 target_include_directories(bfa_python PRIVATE
   ${CMAKE_CURRENT_SOURCE_DIR} ${PROJECT_SOURCE_DIR}/src/cli ${BFA_DLPACK_INCLUDE_DIR})
-target_link_libraries(bfa_python PRIVATE bfa_episode_files bfa::bfa bfa::viz CLI11::CLI11 nlohmann_json::nlohmann_json)
+target_link_libraries(bfa_python PRIVATE bfa_episode_files bfa::bfa CLI11::CLI11 nlohmann_json::nlohmann_json)
 target_compile_options(bfa_python PRIVATE $<$<CXX_COMPILER_ID:GNU,Clang>:-Wall -Wextra>)
 
 # The pure-Python files, python/bfa/**/*.py (subpackages such as bfa.torch included), each
